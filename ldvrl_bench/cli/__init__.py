@@ -1,0 +1,17 @@
+"""`ldvrl-bench`: one Typer sub-app per command group; each command's docstring is its help."""
+
+from __future__ import annotations
+
+import typer
+
+from ldvrl_bench.cli.bench import bench_app
+from ldvrl_bench.cli.env import env_app
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="ldvrl-bench: UAV dynamic object tracking with lightweight deep vision RL.")
+app.add_typer(env_app, name="env")
+app.add_typer(bench_app, name="bench")
+
+
+def main() -> None:
+    app()

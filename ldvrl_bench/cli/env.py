@@ -1,0 +1,85 @@
+"""`ldvrl-bench env ...`: roll out reference policies, draw the world map."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+env_app = typer.Typer(no_args_is_help=True, help="The tracking world: rollouts, GIFs and the map.")
+
+
+@env_app.command("rollout")
+def rollout(
+    policy: str = typer.Option("servo", help="Reference policy: random or servo."),
+    episodes: int = typer.Option(5, min=1, help="Episodes to run."),
+    seed: int = typer.Option(0, help="Seed of the first episode (episode i uses seed + i)."),
+    gif: Path | None = typer.Option(None, help="Write an animation of the first episode (depth | seg | chase)."),
+    as_json: bool = typer.Option(False, "--json", help="Print per-episode results and the summary as JSON."),
+) -> None:
+    """Run a reference policy; print per-episode length, return and outcome."""
+    from ldvrl_bench.agents.baselines import make_policy
+    from ldvrl_bench.sim import TrackingEnv
+    from ldvrl_bench.sim.video import episode_frame, write_gif
+
+    try:
+        pol = make_policy(policy, seed=seed)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--policy") from e
+    env = TrackingEnv(obs_mode="full" if gif else "depth", render_mode="rgb_array" if gif else None)
+    rows = []
+    frames: list[np.ndarray] = []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        pol.reset(seed=seed + ep)
+        ret = 0.0
+        while True:
+            if gif and ep == 0:
+                frames.append(episode_frame(obs, env.target_id, env.render()))
+            obs, r, term, trunc, info = env.step(pol(obs))
+            ret += r
+            if term or trunc:
+                break
+        if gif and ep == 0:
+            frames.append(episode_frame(obs, env.target_id, env.render()))
+        rows.append({"episode": ep, "seed": seed + ep, "length": info["step"], "return": round(ret, 4),
+                     "outcome": info["outcome"]})
+    env.close()
+    summary = {
+        "policy": policy,
+        "episodes": episodes,
+        "success_rate": float(np.mean([r["outcome"] == "success" for r in rows])),
+        "mean_length": float(np.mean([r["length"] for r in rows])),
+        "mean_return": float(np.mean([r["return"] for r in rows])),
+    }
+    if gif:
+        write_gif(gif, frames)
+    if as_json:
+        typer.echo(json.dumps({"episodes": rows, "summary": summary}, indent=2))
+        return
+    t = Table(title=f"{policy} policy, {episodes} episodes")
+    for col in ("episode", "seed", "length", "return", "outcome"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(*(str(r[k]) for k in ("episode", "seed", "length", "return", "outcome")))
+    con = Console()
+    con.print(t)
+    con.print(f"success rate {summary['success_rate']:.0%}, mean length {summary['mean_length']:.1f}, "
+              f"mean return {summary['mean_return']:.2f}" + (f"; GIF: {gif}" if gif else ""))
+
+
+@env_app.command("map")
+def map_cmd(
+    out: Path = typer.Option(Path("map.png"), help="PNG file to write."),
+    world_seed: int = typer.Option(0, help="Obstacle layout seed."),
+    mirrored: bool = typer.Option(False, help="Draw the mirrored path."),
+) -> None:
+    """Draw the top view: area, obstacles and the target's path with its four legs (paper Fig. 5)."""
+    from ldvrl_bench.sim.video import draw_map
+
+    draw_map(out, world_seed=world_seed, mirrored=mirrored)
+    typer.echo(f"wrote {out}")

@@ -1,0 +1,243 @@
+"""The PyBullet world: ground, obstacles, target and UAV bodies built from primitives, and the camera.
+
+Everything is built from primitive shapes (no meshes) and drawn by PyBullet's TinyRenderer with
+shadows off: at 128x72 a frame costs ~1.5-2 ms here, and mesh robots would cost 5-20 ms each.
+Each World owns its own PyBullet client (``p.DIRECT``), so several envs can live in one process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from ldvrl_bench.sim.path import TargetPath
+
+OBSTACLE_KINDS = ("box", "cylinder", "sphere", "tree")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle: kind, centre (x, y), footprint radius and height (for maps and placement)."""
+
+    kind: str
+    x: float
+    y: float
+    radius: float
+    height: float
+    body_id: int
+
+
+@dataclass
+class CameraImage:
+    """One capture: RGB uint8 (H, W, 3), planar depth in metres float32 (H, W), segmentation int32 (H, W)."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    seg: np.ndarray
+
+
+def linearize_depth(zbuffer: np.ndarray, near: float, far: float) -> np.ndarray:
+    """OpenGL z-buffer values in [0, 1] -> planar depth in metres (distance along the optical axis)."""
+    z = np.asarray(zbuffer, dtype=np.float32)
+    return (far * near) / (far - (far - near) * z)
+
+
+def vertical_fov_deg(horizontal_fov_deg: float, width: int, height: int) -> float:
+    """Vertical FOV of a camera with square pixels and the given horizontal FOV."""
+    return math.degrees(2.0 * math.atan(math.tan(math.radians(horizontal_fov_deg) / 2.0) * height / width))
+
+
+class World:
+    """The tracking world of one episode layout.
+
+    Args:
+        area_m: (x, y) size of the area, centred on the origin.
+        path: the target's path (obstacles never come within ``clearance`` of it).
+        n_obstacles: how many obstacles to scatter.
+        clearance: gap between an obstacle's footprint and the path, metres.
+        seed: seed of the obstacle layout and colours.
+        target_kind: "vehicle" or "person".
+        uav_radius: UAV collision sphere radius.
+    """
+
+    def __init__(self, area_m: tuple[float, float], path: TargetPath, n_obstacles: int, clearance: float,
+                 seed: int, target_kind: str = "vehicle", uav_radius: float = 0.35) -> None:
+        self.area_m = area_m
+        self.path = path
+        self.client = p.connect(p.DIRECT)
+        c = self.client
+        self._proj_cache: dict[tuple[int, int, float, float, float], list[float]] = {}
+        p.configureDebugVisualizer(p.COV_ENABLE_SHADOWS, 0, physicsClientId=c)
+        p.setGravity(0, 0, 0, physicsClientId=c)  # motion is kinematic: bodies are posed, never simulated
+        rng = np.random.default_rng(seed)
+        hx, hy = area_m[0] / 2.0, area_m[1] / 2.0
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[hx + 20, hy + 20, 0.05], physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[hx + 20, hy + 20, 0.05],
+                                  rgbaColor=[0.42, 0.47, 0.40, 1.0], physicsClientId=c)
+        self.ground_id = p.createMultiBody(0, col, vis, [0, 0, -0.05], physicsClientId=c)
+        self.obstacles = self._scatter_obstacles(rng, n_obstacles, clearance)
+        self.target_id, self.target_height = self._make_target(target_kind)
+        ucol = p.createCollisionShape(p.GEOM_SPHERE, radius=uav_radius, physicsClientId=c)
+        uvis = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_BOX, p.GEOM_BOX, p.GEOM_BOX],
+            halfExtents=[[0.3, 0.04, 0.03], [0.04, 0.3, 0.03], [0.1, 0.08, 0.06]],
+            rgbaColors=[[0.1, 0.1, 0.1, 1], [0.1, 0.1, 0.1, 1], [0.9, 0.6, 0.1, 1]],
+            visualFramePositions=[[0, 0, 0], [0, 0, 0], [0, 0, 0.03]], physicsClientId=c)
+        # mass > 0 so that Bullet reports its contacts against static bodies (static-static pairs are
+        # never tested); gravity is off and the simulation never steps, so it does not fall.
+        self.uav_id = p.createMultiBody(1.0, ucol, uvis, [0, 0, 2], physicsClientId=c)
+        self.uav_radius = uav_radius
+
+    # -- construction ---------------------------------------------------------------------------------
+    def _scatter_obstacles(self, rng: np.random.Generator, n: int, clearance: float) -> list[Obstacle]:
+        hx, hy = self.area_m[0] / 2.0, self.area_m[1] / 2.0
+        placed: list[Obstacle] = []
+        tries = 0
+        while len(placed) < n and tries < 200 * max(n, 1):
+            tries += 1
+            kind = OBSTACLE_KINDS[len(placed) % len(OBSTACLE_KINDS)]
+            half: np.ndarray | None = None
+            if kind == "box":
+                half = rng.uniform([0.5, 0.5, 1.0], [3.0, 3.0, 4.0])
+                radius = float(np.hypot(half[0], half[1]))
+                height = 2 * half[2]
+            elif kind == "cylinder":
+                radius = float(rng.uniform(0.3, 1.5))
+                height = float(rng.uniform(2.0, 8.0))
+            elif kind == "sphere":
+                radius = float(rng.uniform(0.6, 2.0))
+                height = 2 * radius
+            else:  # tree: trunk cylinder + sphere crown
+                radius = float(rng.uniform(1.0, 2.2))
+                height = float(rng.uniform(3.5, 7.0))
+            if len(placed) % 2 == 0:  # half lie near the path, where the UAV has to fly around them
+                s = float(rng.uniform(0.0, self.path.length))
+                base = self.path.position(s)
+                heading = self.path.heading(s)
+                side = float(rng.choice([-1.0, 1.0])) * (radius + clearance + float(rng.uniform(0.2, 5.0)))
+                x = float(base[0] - side * math.sin(heading))
+                y = float(base[1] + side * math.cos(heading))
+                if abs(x) > hx - radius or abs(y) > hy - radius:
+                    continue
+            else:
+                x = float(rng.uniform(-hx + radius, hx - radius))
+                y = float(rng.uniform(-hy + radius, hy - radius))
+            if self.path.distance_to(np.array([x, y])) < radius + clearance:
+                continue
+            if any(math.hypot(x - o.x, y - o.y) < radius + o.radius + 0.5 for o in placed):
+                continue
+            yaw = float(rng.uniform(0, math.pi))
+            shade = float(rng.uniform(0.75, 1.15))
+            placed.append(self._make_obstacle(kind, x, y, radius, height, yaw, shade, half))
+        return placed
+
+    def _make_obstacle(self, kind: str, x: float, y: float, radius: float, height: float, yaw: float,
+                       shade: float, half: np.ndarray | None) -> Obstacle:
+        c = self.client
+
+        def rgba(r: float, g: float, b: float) -> list[float]:
+            return [min(1.0, r * shade), min(1.0, g * shade), min(1.0, b * shade), 1.0]
+
+        orn = p.getQuaternionFromEuler([0, 0, yaw])
+        if kind == "box":
+            assert half is not None
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=rgba(0.6, 0.6, 0.62),
+                                      physicsClientId=c)
+            pos = [x, y, float(half[2])]
+        elif kind == "cylinder":
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height,
+                                      rgbaColor=rgba(0.55, 0.45, 0.35), physicsClientId=c)
+            pos = [x, y, height / 2]
+        elif kind == "sphere":
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba(0.5, 0.52, 0.6),
+                                      physicsClientId=c)
+            pos = [x, y, radius]
+        else:
+            trunk_h = height - radius
+            col = p.createCollisionShapeArray(
+                shapeTypes=[p.GEOM_CYLINDER, p.GEOM_SPHERE], radii=[0.25, radius], lengths=[trunk_h, 0],
+                collisionFramePositions=[[0, 0, trunk_h / 2], [0, 0, trunk_h]], physicsClientId=c)
+            vis = p.createVisualShapeArray(
+                shapeTypes=[p.GEOM_CYLINDER, p.GEOM_SPHERE], radii=[0.25, radius], lengths=[trunk_h, 0],
+                rgbaColors=[rgba(0.45, 0.3, 0.15), rgba(0.2, 0.5, 0.2)],
+                visualFramePositions=[[0, 0, trunk_h / 2], [0, 0, trunk_h]], physicsClientId=c)
+            pos = [x, y, 0.0]
+        body = p.createMultiBody(0, col, vis, pos, orn, physicsClientId=c)
+        return Obstacle(kind, x, y, radius, height, body)
+
+    def _make_target(self, kind: str) -> tuple[int, float]:
+        c = self.client
+        if kind == "vehicle":
+            types = [p.GEOM_BOX, p.GEOM_BOX]
+            halves = [[1.1, 0.55, 0.3], [0.6, 0.5, 0.25]]
+            frames = [[0, 0, 0.55], [-0.1, 0, 1.1]]
+            colors = [[0.85, 0.12, 0.1, 1], [0.2, 0.25, 0.8, 1]]
+            col = p.createCollisionShapeArray(shapeTypes=types, halfExtents=halves,
+                                              collisionFramePositions=frames, physicsClientId=c)
+            vis = p.createVisualShapeArray(shapeTypes=types, halfExtents=halves, rgbaColors=colors,
+                                           visualFramePositions=frames, physicsClientId=c)
+            height = 1.35
+        else:
+            types = [p.GEOM_CYLINDER, p.GEOM_SPHERE]
+            col = p.createCollisionShapeArray(shapeTypes=types, radii=[0.25, 0.14], lengths=[1.5, 0],
+                                              collisionFramePositions=[[0, 0, 0.75], [0, 0, 1.66]],
+                                              physicsClientId=c)
+            vis = p.createVisualShapeArray(shapeTypes=types, radii=[0.25, 0.14], lengths=[1.5, 0],
+                                           rgbaColors=[[0.85, 0.12, 0.1, 1], [0.95, 0.8, 0.65, 1]],
+                                           visualFramePositions=[[0, 0, 0.75], [0, 0, 1.66]], physicsClientId=c)
+            height = 1.8
+        return p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=c), height
+
+    # -- state ----------------------------------------------------------------------------------------
+    def set_target_pose(self, x: float, y: float, yaw: float) -> None:
+        p.resetBasePositionAndOrientation(self.target_id, [x, y, 0.0], p.getQuaternionFromEuler([0, 0, yaw]),
+                                          physicsClientId=self.client)
+
+    def set_uav_pose(self, pos: np.ndarray, yaw: float) -> None:
+        p.resetBasePositionAndOrientation(self.uav_id, [float(v) for v in pos],
+                                          p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client)
+
+    def uav_contacts(self) -> set[int]:
+        """Ids of the bodies the UAV touches now (ground, obstacles, target)."""
+        p.performCollisionDetection(physicsClientId=self.client)
+        return {int(cp[2]) for cp in p.getContactPoints(bodyA=self.uav_id, physicsClientId=self.client)}
+
+    # -- camera ---------------------------------------------------------------------------------------
+    def capture(self, eye: np.ndarray, yaw: float, pitch: float, width: int, height: int, hfov_deg: float,
+                near: float, far: float) -> CameraImage:
+        """Render one frame from a camera at ``eye`` looking along (yaw, pitch), in radians.
+
+        Returns planar depth clipped to ``far``; sky and anything beyond read as ``far``.
+        """
+        fwd = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
+        up = np.array([-math.sin(pitch) * math.cos(yaw), -math.sin(pitch) * math.sin(yaw), math.cos(pitch)])
+        view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client)
+        # the z-buffer's far plane sits a little past the clip range so "at max range" stays resolvable
+        gl_far = far * 1.05
+        key = (width, height, hfov_deg, near, gl_far)
+        proj = self._proj_cache.get(key)
+        if proj is None:
+            proj = p.computeProjectionMatrixFOV(vertical_fov_deg(hfov_deg, width, height), width / height,
+                                                near, gl_far, physicsClientId=self.client)
+            self._proj_cache[key] = proj
+        _, _, rgba, zbuf, seg = p.getCameraImage(width, height, view, proj, shadow=0,
+                                                 renderer=p.ER_TINY_RENDERER, physicsClientId=self.client)
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)
+        depth = linearize_depth(np.asarray(zbuf).reshape(height, width), near, gl_far)
+        np.minimum(depth, np.float32(far), out=depth)
+        seg = np.asarray(seg, dtype=np.int32).reshape(height, width)
+        return CameraImage(rgb=rgba[..., :3], depth_m=depth, seg=seg)
+
+    def close(self) -> None:
+        if self.client is not None and self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:  # already disconnected
+                pass
+            self.client = -1

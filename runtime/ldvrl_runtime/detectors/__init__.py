@@ -1,0 +1,31 @@
+"""Interchangeable target detectors behind one interface (`Detector`).
+
+``SegMaskDetector`` (numpy + OpenCV) is imported eagerly. The YOLO detectors are imported on first
+use, so that code that only needs the segmentation detector (the simulator) does not pay for
+importing ONNX Runtime.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from ldvrl_runtime.detectors.base import Detection, Detector, InputKind, detection_to_box
+from ldvrl_runtime.detectors.segmask import SegMaskDetector
+
+if TYPE_CHECKING:
+    from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
+    from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
+
+__all__ = ["DarknetYoloDetector", "Detection", "Detector", "InputKind", "OnnxYoloDetector", "SegMaskDetector",
+           "detection_to_box"]
+
+_LAZY = {"DarknetYoloDetector": "ldvrl_runtime.detectors.darknet_yolo",
+         "OnnxYoloDetector": "ldvrl_runtime.detectors.onnx_yolo"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
