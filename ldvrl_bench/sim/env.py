@@ -8,15 +8,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from ldvrl_runtime.actions import VelocityCommand, validate_action
-from ldvrl_runtime.detectors import SegMaskDetector, detection_to_box
-from ldvrl_runtime.frames import FrameSpec
 
 from ldvrl_bench.sim.config import OBS_MODES, EnvConfig
 from ldvrl_bench.sim.path import TargetPath
 from ldvrl_bench.sim.reward import compute_reward
 from ldvrl_bench.sim.uav import UAVState, integrate
 from ldvrl_bench.sim.world import CameraImage, World
+from ldvrl_runtime.actions import VelocityCommand, validate_action
+from ldvrl_runtime.detectors import SegMaskDetector, detection_to_box
+from ldvrl_runtime.frames import FrameSpec
 
 RENDER_VIEWS = ("chase", "top")
 

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from ldvrl_runtime.actions import VelocityCommand
 
 

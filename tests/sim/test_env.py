@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from ldvrl_runtime import NO_BOX, Action
 
 import ldvrl_bench
 from ldvrl_bench.sim import TrackingEnv
+from ldvrl_runtime import NO_BOX, Action
 
 # a quick world for unit tests: few obstacles, ideal velocity response so that motion is exact
 QUICK = dict(n_obstacles=4, velocity_time_constant_s=0.0, yaw_time_constant_s=0.0, random_start=False)
