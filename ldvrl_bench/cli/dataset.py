@@ -1,0 +1,52 @@
+"""`ldvrl-bench dataset ...`: record and inspect the simulator frame sample the benchmarks use."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+
+dataset_app = typer.Typer(no_args_is_help=True, help="Recorded simulator frames (depth, RGB, seg, box).")
+
+
+@dataset_app.command("record")
+def record(
+    out: Path = typer.Option(Path("datasets/sim_sample.npz"), help="Destination .npz."),
+    frames: int = typer.Option(96, min=1, help="Frames to record (one per simulator step)."),
+    seed: int = typer.Option(0, min=0, help="env.reset seed of the first episode (then seed+1...)."),
+    policy: str = typer.Option("servo", help="servo (keeps the target in view) or random."),
+) -> None:
+    """Fly the simulator with a reference policy and record the newest frame of each observation."""
+    from ldvrl_bench.bench.frames_sample import load_sample, record_sample
+
+    try:
+        path = record_sample(out, frames=frames, seed=seed, policy=policy)
+    except (ValueError, FileNotFoundError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2) from None
+    s = load_sample(path)
+    typer.echo(f"wrote {path} ({path.stat().st_size} bytes): {len(s)} frames, target visible in "
+               f"{int(s.visible.sum())}, {s.meta.get('episodes')} episode(s)")
+
+
+@dataset_app.command("info")
+def info(
+    path: Path | None = typer.Argument(None, help="A recorded sample (default: datasets/sim_sample.npz)."),
+) -> None:
+    """Print a recorded sample's shapes, visibility and metadata."""
+    from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE, load_sample
+
+    path = path or DEFAULT_SAMPLE
+
+    try:
+        s = load_sample(path)
+    except (ValueError, FileNotFoundError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2) from None
+    vis = s.boxes[s.visible]
+    summary = {"file": str(path), "frames": len(s), "shape": list(s.seg.shape[1:]),
+               "visible_frames": int(s.visible.sum()), "target_ids": np.unique(s.target_ids).tolist(),
+               "mean_box_height_px": float(np.mean(vis[:, 3] - vis[:, 1])) if len(vis) else None, "meta": s.meta}
+    typer.echo(json.dumps(summary, indent=2, default=str))

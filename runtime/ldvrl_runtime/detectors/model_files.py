@@ -1,0 +1,113 @@
+"""Integrity of model files: sha256, per-file sidecar manifests and the shipped-files manifest.
+
+Two kinds of manifest, both JSON:
+
+* A **sidecar** ``<file>.manifest.json`` next to every generated weights/ONNX file, written by
+  ``ldvrl-bench weights init`` / ``weights export-onnx``: the file's sha256 and size, the cfg it
+  belongs to (path and sha256), the seed, and ``"trained": false`` for seeded weights, so that
+  untrained weights are never mistaken for trained ones.
+* A **directory manifest** ``manifest.json`` (``weights/manifest.json``) listing the sha256 of every
+  file shipped in that directory.
+
+Loading a model file checks both when they exist: a file whose sha256 differs from its manifest is a
+``ValueError`` (edited by hand, or regenerated without updating the manifest).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+SIDECAR_SUFFIX = ".manifest.json"
+DIR_MANIFEST_NAME = "manifest.json"
+
+
+def sha256_file(path: str | os.PathLike[str], chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in chunks (weights files can be ~250 MB).
+
+    Args:
+        path: the file.
+        chunk_bytes: read size.
+
+    Returns:
+        The lowercase hex digest.
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(chunk_bytes):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sidecar_path(path: str | os.PathLike[str]) -> Path:
+    """Where the sidecar manifest of ``path`` lives (``<path>.manifest.json``)."""
+    p = Path(path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+def read_sidecar(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The sidecar manifest of ``path`` as a dict, or None when there is none.
+
+    Args:
+        path: the model file (not the sidecar).
+
+    Returns:
+        The parsed sidecar, or None.
+
+    Raises:
+        ValueError: the sidecar exists but is not valid JSON.
+    """
+    sp = sidecar_path(path)
+    if not sp.is_file():
+        return None
+    try:
+        data = json.loads(sp.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{sp}: sidecar manifest is not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{sp}: sidecar manifest must be a JSON object")
+    return data
+
+
+def verify_model_file(path: str | os.PathLike[str], regenerate_hint: str) -> dict[str, Any]:
+    """Check ``path`` against its sidecar and its directory manifest (each when present).
+
+    Args:
+        path: the model file.
+        regenerate_hint: the command that recreates the file, quoted in errors.
+
+    Returns:
+        What was checked: ``{"sha256": ..., "sidecar": dict | None, "dir_manifest": bool,
+        "trained": bool | None}``.
+
+    Raises:
+        ValueError: a manifest lists a different sha256 (or size) than the file has.
+    """
+    p = Path(path)
+    digest = sha256_file(p)
+    sidecar = read_sidecar(p)
+    if sidecar is not None:
+        want = sidecar.get("sha256")
+        if want != digest:
+            raise ValueError(f"{p}: sha256 {digest[:12]}... does not match its sidecar "
+                             f"{sidecar_path(p).name} ({str(want)[:12]}...): the file changed after the "
+                             f"manifest was written; regenerate it with `{regenerate_hint}`")
+    listed = False
+    dm = p.parent / DIR_MANIFEST_NAME
+    if dm.is_file() and p.name != DIR_MANIFEST_NAME:
+        try:
+            entries = json.loads(dm.read_text(encoding="utf-8")).get("files", {})
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
+            raise ValueError(f"{dm}: manifest is not a valid JSON object with 'files' ({exc})") from None
+        entry = entries.get(p.name)
+        if entry is not None:
+            listed = True
+            want = entry.get("sha256") if isinstance(entry, dict) else entry
+            if want != digest:
+                raise ValueError(f"{p}: sha256 {digest[:12]}... does not match {dm} ({str(want)[:12]}...): "
+                                 f"the shipped file was edited; regenerate it with `{regenerate_hint}`")
+    trained = None if sidecar is None else sidecar.get("trained")
+    return {"sha256": digest, "sidecar": sidecar, "dir_manifest": listed, "trained": trained}

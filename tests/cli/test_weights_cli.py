@@ -1,0 +1,106 @@
+"""`ldvrl-bench weights ...`: init, cfgs, export-onnx, verify."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from ldvrl_bench.cli import app
+from ldvrl_bench.yolo.cfgs import micro_cfg
+from ldvrl_runtime.detectors import OnnxYoloDetector
+from ldvrl_runtime.detectors.model_files import sha256_file, sidecar_path
+
+runner = CliRunner()
+
+
+def _cfg(tmp_path, channels=3):
+    p = tmp_path / "micro.cfg"
+    p.write_text(micro_cfg(128, 96, channels=channels, classes=2))
+    return p
+
+
+def test_init_writes_seeded_untrained_weights_with_a_sidecar(tmp_path):
+    cfg = _cfg(tmp_path)
+    for name in ("a", "b"):
+        res = runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--seed", "7", "--out",
+                                  str(tmp_path / f"{name}.weights")])
+        assert res.exit_code == 0, res.output
+        assert "untrained" in res.output
+    a, b = tmp_path / "a.weights", tmp_path / "b.weights"
+    assert sha256_file(a) == sha256_file(b)
+    side = json.loads(sidecar_path(a).read_text())
+    assert side["trained"] is False and side["seed"] == 7 and side["sha256"] == sha256_file(a)
+
+
+def test_init_refuses_to_overwrite_trained_weights(tmp_path):
+    cfg = _cfg(tmp_path)
+    out = tmp_path / "w.weights"
+    assert runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(out)]).exit_code == 0
+    side = json.loads(sidecar_path(out).read_text())
+    side["trained"] = True
+    sidecar_path(out).write_text(json.dumps(side))
+    res = runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(out)])
+    assert res.exit_code == 2 and "trained" in res.output
+    assert runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(out), "--force"]).exit_code == 0
+
+
+def test_init_with_a_missing_cfg_is_a_clear_error(tmp_path):
+    res = runner.invoke(app, ["weights", "init", "--cfg", str(tmp_path / "no.cfg"), "--out", str(tmp_path / "w")])
+    assert res.exit_code == 2
+    assert "cfg not found" in res.output and "Traceback" not in res.output
+
+
+def test_export_onnx_then_verify(tmp_path):
+    cfg = _cfg(tmp_path, channels=1)
+    w, o = tmp_path / "w.weights", tmp_path / "m.onnx"
+    assert runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(w)]).exit_code == 0
+    res = runner.invoke(app, ["weights", "export-onnx", "--cfg", str(cfg), "--weights", str(w), "--out", str(o),
+                              "--size", "256x160"])
+    assert res.exit_code == 0, res.output
+    det = OnnxYoloDetector(o)
+    assert (det.net_w, det.net_h, det.fixed_size) == (256, 160, True)
+    res = runner.invoke(app, ["weights", "verify", str(o)])
+    assert res.exit_code == 0 and json.loads(res.output)["size"] == "256x160"
+    res = runner.invoke(app, ["weights", "verify", str(w), "--cfg", str(cfg)])
+    info = json.loads(res.output)
+    assert res.exit_code == 0 and info["trained"] is False and info["header"] == "0.2.5"
+
+
+def test_export_onnx_rejects_bad_size_and_conflicting_options(tmp_path):
+    cfg = _cfg(tmp_path)
+    w = tmp_path / "w.weights"
+    runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(w)])
+    res = runner.invoke(app, ["weights", "export-onnx", "--cfg", str(cfg), "--weights", str(w), "--out",
+                              str(tmp_path / "m.onnx"), "--size", "128x72"])
+    assert res.exit_code == 2 and "not a multiple of 32" in res.output
+    res = runner.invoke(app, ["weights", "export-onnx", "--cfg", str(cfg), "--weights", str(w), "--out",
+                              str(tmp_path / "m.onnx"), "--size", "128x96", "--dynamic-size"])
+    assert res.exit_code == 2 and "exclusive" in res.output
+
+
+def test_verify_reports_truncated_and_lfs_files(tmp_path):
+    cfg = _cfg(tmp_path)
+    w = tmp_path / "w.weights"
+    runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(w)])
+    cut = tmp_path / "cut.weights"
+    cut.write_bytes(w.read_bytes()[:1000])
+    res = runner.invoke(app, ["weights", "verify", str(cut), "--cfg", str(cfg)])
+    assert res.exit_code == 2 and "truncated" in res.output
+    lfs = tmp_path / "lfs.weights"
+    lfs.write_text("version https://git-lfs.github.com/spec/v1\noid sha256:00\nsize 1\n")
+    res = runner.invoke(app, ["weights", "verify", str(lfs), "--cfg", str(cfg)])
+    assert res.exit_code == 2 and "git-LFS pointer" in res.output
+    res = runner.invoke(app, ["weights", "verify", str(w)])
+    assert res.exit_code == 2 and "--cfg is required" in res.output
+
+
+def test_cfgs_writes_and_checks(tmp_path):
+    res = runner.invoke(app, ["weights", "cfgs", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert len(list(tmp_path.glob("*.cfg"))) == 8 and (tmp_path / "manifest.json").is_file()
+    assert runner.invoke(app, ["weights", "cfgs", "--out", str(tmp_path), "--check"]).exit_code == 0
+    edited = tmp_path / "yolov4-tiny-1cls-rgb.cfg"
+    edited.write_text(edited.read_text().replace("filters=512", "filters=500", 1))
+    res = runner.invoke(app, ["weights", "cfgs", "--out", str(tmp_path), "--check"])
+    assert res.exit_code == 1 and "yolov4-tiny-1cls-rgb.cfg" in res.output

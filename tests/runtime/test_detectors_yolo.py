@@ -1,0 +1,354 @@
+"""The YOLO detectors: shared pre/post-processing, OpenCV DNN and ONNX Runtime backends, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import pytest
+
+from ldvrl_bench.yolo.cfgs import micro_cfg
+from ldvrl_bench.yolo.files import export_onnx_file, init_weights_file
+from ldvrl_runtime.detectors import DarknetYoloDetector, Detection, InputKind, OnnxYoloDetector
+from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
+from ldvrl_runtime.detectors.model_files import sidecar_path
+from ldvrl_runtime.detectors.yolo import YoloDetector, decode_head, head_candidates, letterbox, nms
+
+
+@pytest.fixture(scope="module")
+def micro(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Micro YOLO files (depth and RGB): cfg, seeded weights, dynamic-size ONNX, fixed-size ONNX."""
+    d = tmp_path_factory.mktemp("micro")
+    out: dict[str, Path] = {}
+    for kind, ch in (("depth", 1), ("rgb", 3)):
+        cfg = d / f"micro-{kind}.cfg"
+        cfg.write_text(micro_cfg(128, 96, channels=ch, classes=2))
+        w = init_weights_file(cfg, seed=1, out_path=d / f"micro-{kind}.weights")
+        out[f"{kind}_cfg"], out[f"{kind}_weights"] = cfg, w
+        out[f"{kind}_onnx"] = export_onnx_file(cfg, w, d / f"micro-{kind}.onnx", dynamic_size=True)
+        out[f"{kind}_onnx_fixed"] = export_onnx_file(cfg, w, d / f"micro-{kind}-fixed.onnx", size=(128, 96))
+    return out
+
+
+def _depth_frame(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(0.5, 25.0, (72, 128)).astype(np.float32)
+
+
+def _rgb_frame(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (72, 128, 3), dtype=np.uint8)
+
+
+# ---------------------------------------------------------------------- letterbox and mapping back
+def test_letterbox_128x72_in_128x96_pads_12_rows_without_scaling():
+    g = letterbox(128, 72, 128, 96)
+    assert (g.scale, g.new_w, g.new_h, g.pad_x, g.pad_y) == (1.0, 128, 72, 0, 12)
+
+
+def test_letterbox_416_scales_and_centres():
+    g = letterbox(128, 72, 416, 416)
+    assert g.scale == pytest.approx(3.25)
+    assert (g.new_w, g.new_h, g.pad_x, g.pad_y) == (416, 234, 0, 91)
+
+
+def test_to_frame_inverts_the_letterbox_and_clips():
+    g = letterbox(128, 72, 256, 160)  # scale 2, 256x144 centred: pad_y 8
+    net = np.array([[2 * 10, 8 + 2 * 5, 2 * 30, 8 + 2 * 25], [-50, -50, 1000, 1000]], dtype=np.float32)
+    np.testing.assert_allclose(g.to_frame(net), [[10, 5, 30, 25], [0, 0, 128, 72]])
+
+
+def test_preprocess_depth_fills_padding_with_far_and_normalises(micro):
+    det = DarknetYoloDetector(micro["depth_cfg"], micro["depth_weights"])
+    frame = np.full((72, 128), 5.0, dtype=np.float32)
+    frame[0, 0] = np.nan
+    blob = det.preprocess(frame)
+    assert blob.shape == (1, 1, 96, 128)
+    np.testing.assert_allclose(blob[0, 0, :12], 1.0)  # padding = max depth
+    np.testing.assert_allclose(blob[0, 0, 84:], 1.0)
+    np.testing.assert_allclose(blob[0, 0, 12, 1:], 0.25)  # 5 m / 20 m
+    assert blob[0, 0, 12, 0] == 1.0  # NaN depth reads as far
+
+
+def test_preprocess_rgb_is_chw_over_255_with_grey_padding(micro):
+    det = OnnxYoloDetector(micro["rgb_onnx"])
+    frame = np.zeros((72, 128, 3), dtype=np.uint8)
+    frame[..., 0], frame[..., 1], frame[..., 2] = 255, 51, 0
+    blob = det.preprocess(frame)
+    np.testing.assert_allclose(blob[0, :, 12, 5], [1.0, 0.2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(blob[0, :, 0, 0], 0.5)
+
+
+# ---------------------------------------------------------------------- decoding, NMS
+def test_decode_head_matches_opencv_yolo_layer(micro):
+    """Our decoder against OpenCV's own [yolo] implementation (an independent one)."""
+    det = DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"])
+    frame = _rgb_frame(3)
+    raws = det.raw_outputs(frame)
+    theirs = det.yolo_layer_outputs(frame)
+    for raw, head, ref in zip(raws, det.cfg.yolo_heads, theirs, strict=True):
+        mine = decode_head(raw, head, det.net_w, det.net_h)
+        assert mine.shape == ref.shape
+        np.testing.assert_allclose(mine[:, :5], ref[:, :5], atol=2e-6)
+        # OpenCV zeroes class scores below its region threshold; compare where it kept them.
+        kept = ref[:, 5:] > 0
+        assert kept.any()
+        np.testing.assert_allclose(mine[:, 5:][kept], ref[:, 5:][kept], atol=2e-6)
+
+
+@pytest.mark.parametrize("target_class", [0, 1, None])
+def test_head_candidates_equal_the_thresholded_full_decode(micro, target_class):
+    det = DarknetYoloDetector(micro["depth_cfg"], micro["depth_weights"])
+    for raw, head in zip(det.raw_outputs(_depth_frame(2)), det.cfg.yolo_heads, strict=True):
+        full = decode_head(raw, head, det.net_w, det.net_h)
+        scores = full[:, 5:].max(axis=1) if target_class is None else full[:, 5 + target_class]
+        want = np.sort(scores[scores >= 0.2])
+        xyxy, got, _ = head_candidates(raw, head, det.net_w, det.net_h, target_class, 0.2)
+        np.testing.assert_allclose(np.sort(got), want, rtol=1e-6)
+        assert want.size > 0
+        keep = scores >= 0.2
+        ref = full[keep][np.argsort(scores[keep])]
+        ref_xyxy = np.stack([(ref[:, 0] - ref[:, 2] / 2) * det.net_w, (ref[:, 1] - ref[:, 3] / 2) * det.net_h,
+                             (ref[:, 0] + ref[:, 2] / 2) * det.net_w, (ref[:, 1] + ref[:, 3] / 2) * det.net_h], 1)
+        np.testing.assert_allclose(xyxy[np.argsort(got)], ref_xyxy, rtol=1e-5, atol=1e-3)
+
+
+def test_nms_suppresses_overlaps_and_keeps_best_first():
+    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [50, 50, 60, 60]], dtype=np.float32)
+    scores = np.array([0.6, 0.9, 0.7], dtype=np.float32)
+    assert nms(boxes, scores, 0.1, 0.45).tolist() == [1, 2]
+    assert nms(boxes, scores, 0.65, 0.45).tolist() == [1, 2]
+    assert nms(boxes, scores, 0.1, 0.99).tolist() == [1, 2, 0]
+    assert nms(np.empty((0, 4), np.float32), np.empty(0, np.float32), 0.1, 0.5).size == 0
+
+
+class _FakeBackend(YoloDetector):
+    """A YOLO detector whose 'network' returns hand-made head tensors (tests the post-processing)."""
+
+    name = "fake"
+
+    def __init__(self, cfg: DarknetCfg, outs: list[np.ndarray], **kw: Any) -> None:
+        super().__init__(cfg, **kw)
+        self.outs = outs
+
+    def _forward(self, blob: np.ndarray) -> list[np.ndarray]:
+        return self.outs
+
+    def backend_info(self) -> dict[str, Any]:
+        return {"backend": "fake"}
+
+
+def test_postprocess_maps_a_known_head_activation_to_frame_pixels():
+    cfg = DarknetCfg(micro_cfg(128, 96, channels=1, classes=2))
+    grids = cfg.head_grid(128, 96)
+    outs = [np.full((1, 21, gh, gw), -20.0, dtype=np.float32) for gh, gw in grids]
+    # Head 1 (stride 16, grid 6x8, anchors 10x14, 23x27, 37x58): anchor 1 at row 3, col 2, target class 1.
+    a, row, col = 1, 3, 2
+    ch = a * 7
+    outs[1][0, ch:ch + 4, row, col] = 0.0   # tx = ty = 0 -> centre of the cell; tw = th = 0 -> the anchor
+    outs[1][0, ch + 4, row, col] = 10.0     # objectness ~1
+    outs[1][0, ch + 6, row, col] = 10.0     # class 1 ~1
+    det = _FakeBackend(cfg, outs, target_class=1)
+    found = det.detect(np.full((72, 128), 3.0, dtype=np.float32))
+    cx, cy = (col + 0.5) * 16, (row + 0.5) * 16 - 12  # minus the 12-row letterbox padding
+    assert found is not None and found.confidence == pytest.approx(1.0, abs=1e-4)
+    assert (found.x1, found.y1, found.x2, found.y2) == pytest.approx((cx - 11.5, cy - 13.5, cx + 11.5, cy + 13.5),
+                                                                      abs=1e-4)
+    assert _FakeBackend(cfg, outs, target_class=0).detect(np.zeros((72, 128), np.float32)) is None
+    assert _FakeBackend(cfg, outs, target_class=None).detect(np.zeros((72, 128), np.float32)) is not None
+
+
+def test_a_box_entirely_in_the_padding_is_dropped():
+    cfg = DarknetCfg(micro_cfg(128, 96, channels=1, classes=2))
+    outs = [np.full((1, 21, gh, gw), -20.0, dtype=np.float32) for gh, gw in cfg.head_grid(128, 96)]
+    outs[1][0, 0:4, 0, 3] = [-20.0, -20.0, -3.0, -3.0]  # tiny box at the very top row: in the padding
+    outs[1][0, 4, 0, 3] = outs[1][0, 5, 0, 3] = 10.0
+    assert _FakeBackend(cfg, outs).detect(np.zeros((72, 128), np.float32)) is None
+
+
+# ---------------------------------------------------------------------- backends agree
+@pytest.mark.parametrize("kind", ["depth", "rgb"])
+def test_opencv_and_ort_agree_on_raw_outputs_and_boxes(micro, kind):
+    cv = DarknetYoloDetector(micro[f"{kind}_cfg"], micro[f"{kind}_weights"], conf_threshold=0.05, threads=1)
+    ox = OnnxYoloDetector(micro[f"{kind}_onnx"], conf_threshold=0.05, intra_op_threads=1)
+    assert cv.input_kind is ox.input_kind is InputKind(kind)
+    n_boxes = 0
+    for seed in range(3):
+        frame = _depth_frame(seed) if kind == "depth" else _rgb_frame(seed)
+        for a, b in zip(cv.raw_outputs(frame), ox.raw_outputs(frame), strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, atol=1e-4)
+        da, db = cv.detect_all(frame), ox.detect_all(frame)
+        assert len(da) == len(db)
+        n_boxes += len(da)
+        for p, q in zip(da, db, strict=True):
+            assert np.abs(p.as_box() - q.as_box()).max() <= 1.0
+            assert p.confidence == pytest.approx(q.confidence, abs=1e-4)
+    assert n_boxes > 0  # the comparison was not vacuous
+
+
+def test_fixed_size_onnx_matches_dynamic(micro):
+    frame = _rgb_frame(5)
+    a = OnnxYoloDetector(micro["rgb_onnx"]).raw_outputs(frame)
+    b = OnnxYoloDetector(micro["rgb_onnx_fixed"]).raw_outputs(frame)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-5)
+
+
+@pytest.mark.parametrize("size", [(128, 96), (256, 160), (416, 416)])
+def test_other_network_sizes_run_and_agree(micro, size):
+    cv = DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"], size=size, conf_threshold=0.05)
+    ox = OnnxYoloDetector(micro["rgb_onnx"], size=size, conf_threshold=0.05)
+    frame = _rgb_frame(1)
+    outs = cv.raw_outputs(frame)
+    assert outs[0].shape[2:] == (size[1] // 32, size[0] // 32)
+    for a, b in zip(outs, ox.raw_outputs(frame), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    for det in (cv.detect(frame), ox.detect(frame)):
+        assert det is None or (0 <= det.x1 < det.x2 <= 128 and 0 <= det.y1 < det.y2 <= 72)
+
+
+def test_describe_records_backend_and_threads(micro):
+    cv = DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"], threads=1, winograd=False)
+    d = cv.describe()
+    assert (d["backend"], d["threads"], d["winograd"], d["size"], d["trained"]) == ("opencv", 1, False, "128x96", False)
+    ox = OnnxYoloDetector(micro["rgb_onnx"], intra_op_threads=1, graph_optimization_level="basic")
+    d = ox.describe()
+    assert (d["backend"], d["intra_op_threads"], d["graph_optimization_level"]) == ("ort", 1, "basic")
+    assert d["trained"] is False and d["input_kind"] == "rgb"
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("frame, match", [
+    (np.zeros((72, 128, 3), dtype=np.uint8), "use an RGB cfg"),
+    (np.zeros((72, 128), dtype=np.uint8), "floating-point depth"),
+    (np.zeros((72, 128, 1), dtype=np.float32), "floating-point depth"),
+    (np.zeros((0, 128), dtype=np.float32), "empty frame"),
+])
+def test_depth_detector_rejects_bad_frames(micro, frame, match):
+    det = OnnxYoloDetector(micro["depth_onnx"])
+    with pytest.raises(ValueError, match=match):
+        det.detect(frame)
+
+
+@pytest.mark.parametrize("frame, match", [
+    (np.zeros((72, 128), dtype=np.float32), "use a depth cfg"),
+    (np.zeros((72, 128, 3), dtype=np.float32), "uint8 RGB"),
+    (np.zeros((72, 128, 4), dtype=np.uint8), "uint8 RGB"),
+])
+def test_rgb_detector_rejects_bad_frames(micro, frame, match):
+    det = DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"])
+    with pytest.raises(ValueError, match=match):
+        det.detect(frame)
+
+
+@pytest.mark.parametrize("size, match", [((130, 96), "not a multiple of 32"), ((128, 72), "use 64 or 96"),
+                                         ((0, 96), ">= 32")])
+def test_size_not_multiple_of_32_is_rejected(micro, size, match):
+    with pytest.raises(ValueError, match=match):
+        DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"], size=size)
+    with pytest.raises(ValueError, match=match):
+        OnnxYoloDetector(micro["rgb_onnx"], size=size)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"target_class": 2}, "out of range"), ({"conf_threshold": 1.5}, "conf_threshold"),
+    ({"nms_threshold": 0.0}, "nms_threshold"), ({"threads": 0}, "threads"), ({"backend": "cuda"}, "backend"),
+    ({"target": "gpu"}, "target"),
+])
+def test_darknet_detector_rejects_bad_options(micro, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"], **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"graph_optimization_level": "max"}, "graph_optimization_level"),
+                                           ({"intra_op_threads": -1}, "intra_op_threads")])
+def test_onnx_detector_rejects_bad_options(micro, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        OnnxYoloDetector(micro["rgb_onnx"], **kwargs)
+
+
+def test_missing_cfg_names_the_command(tmp_path, micro):
+    with pytest.raises(FileNotFoundError, match=r"nope\.cfg.*ldvrl-bench weights cfgs"):
+        DarknetYoloDetector(tmp_path / "nope.cfg", micro["rgb_weights"])
+
+
+def test_missing_weights_names_the_command(tmp_path, micro):
+    with pytest.raises(FileNotFoundError, match=r"nope\.weights.*ldvrl-bench weights init --cfg"):
+        DarknetYoloDetector(micro["rgb_cfg"], tmp_path / "nope.weights")
+
+
+def test_missing_onnx_names_the_command(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nope\.onnx.*ldvrl-bench weights export-onnx"):
+        OnnxYoloDetector(tmp_path / "nope.onnx")
+
+
+def test_truncated_weights_are_reported_before_opencv(tmp_path, micro):
+    bad = tmp_path / "trunc.weights"
+    bad.write_bytes(micro["rgb_weights"].read_bytes()[:-40])
+    with pytest.raises(ValueError, match="truncated darknet weights"):
+        DarknetYoloDetector(micro["rgb_cfg"], bad)
+    bad.write_bytes(b"\x00" * 10)
+    with pytest.raises(ValueError, match="truncated"):
+        DarknetYoloDetector(micro["rgb_cfg"], bad)
+
+
+def test_weights_for_another_cfg_are_a_mismatch(micro):
+    # The depth net's first conv has 1 input channel, the RGB net's 3: same layers, different sizes.
+    with pytest.raises(ValueError, match="truncated|do not match"):
+        DarknetYoloDetector(micro["rgb_cfg"], micro["depth_weights"])
+    with pytest.raises(ValueError, match="do not match"):
+        DarknetYoloDetector(micro["depth_cfg"], micro["rgb_weights"])
+
+
+def test_git_lfs_pointer_is_recognised(tmp_path, micro):
+    ptr = tmp_path / "lfs.weights"
+    ptr.write_text("version https://git-lfs.github.com/spec/v1\noid sha256:abc\nsize 24251276\n")
+    with pytest.raises(ValueError, match="git-LFS pointer.*git lfs pull"):
+        DarknetYoloDetector(micro["rgb_cfg"], ptr)
+    onnx_ptr = tmp_path / "lfs.onnx"
+    onnx_ptr.write_bytes(ptr.read_bytes())
+    with pytest.raises(ValueError, match="git-LFS pointer"):
+        OnnxYoloDetector(onnx_ptr)
+
+
+def test_weights_changed_after_their_manifest_are_rejected(tmp_path, micro):
+    w = tmp_path / "w.weights"
+    w.write_bytes(micro["rgb_weights"].read_bytes())
+    side = json.loads(sidecar_path(micro["rgb_weights"]).read_text())
+    side["sha256"] = "0" * 64
+    sidecar_path(w).write_text(json.dumps(side))
+    with pytest.raises(ValueError, match="does not match its sidecar"):
+        DarknetYoloDetector(micro["rgb_cfg"], w)
+
+
+def test_edited_cfg_listed_in_a_folder_manifest_is_rejected(tmp_path, micro):
+    cfg = tmp_path / "m.cfg"
+    cfg.write_text(micro["rgb_cfg"].read_text())
+    (tmp_path / "manifest.json").write_text(json.dumps({"files": {"m.cfg": {"sha256": "f" * 64}}}))
+    with pytest.raises(ValueError, match="shipped file was edited"):
+        DarknetYoloDetector(cfg, micro["rgb_weights"])
+
+
+def test_onnx_without_our_metadata_or_garbage_is_rejected(tmp_path, micro):
+    model = onnx.load(str(micro["rgb_onnx"]))
+    del model.metadata_props[:]
+    plain = tmp_path / "plain.onnx"
+    onnx.save(model, str(plain))
+    with pytest.raises(ValueError, match="not exported by ldvrl-bench"):
+        OnnxYoloDetector(plain)
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"\x01\x02 not a model")
+    with pytest.raises(ValueError, match="could not load"):
+        OnnxYoloDetector(junk)
+
+
+def test_fixed_size_onnx_refuses_another_size(micro):
+    with pytest.raises(ValueError, match="fixed input size 128x96"):
+        OnnxYoloDetector(micro["rgb_onnx_fixed"], size=(256, 160))
+
+
+def test_detection_type_and_box():
+    d = Detection(1.0, 2.0, 5.0, 7.0, 0.5)
+    np.testing.assert_array_equal(d.as_box(), np.array([1, 2, 5, 7], dtype=np.float32))
