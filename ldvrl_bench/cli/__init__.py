@@ -5,12 +5,18 @@ from __future__ import annotations
 import typer
 
 from ldvrl_bench.cli.bench import bench_app
+from ldvrl_bench.cli.dataset import dataset_app
+from ldvrl_bench.cli.detect import detect
 from ldvrl_bench.cli.env import env_app
+from ldvrl_bench.cli.weights import weights_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="ldvrl-bench: UAV dynamic object tracking with lightweight deep vision RL.")
 app.add_typer(env_app, name="env")
 app.add_typer(bench_app, name="bench")
+app.add_typer(weights_app, name="weights")
+app.add_typer(dataset_app, name="dataset")
+app.command("detect")(detect)
 
 
 def main() -> None:
