@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from ldvrl_runtime.actions import N_ACTIONS, Action
 from ldvrl_runtime.frames import FRAME_HEIGHT, FRAME_WIDTH
 

@@ -8,6 +8,10 @@ from ldvrl_bench.cli.bench import bench_app
 from ldvrl_bench.cli.dataset import dataset_app
 from ldvrl_bench.cli.detect import detect
 from ldvrl_bench.cli.env import env_app
+from ldvrl_bench.cli.evaluate import evaluate
+from ldvrl_bench.cli.models import models
+from ldvrl_bench.cli.plot import plot
+from ldvrl_bench.cli.train import train
 from ldvrl_bench.cli.weights import weights_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -17,6 +21,10 @@ app.add_typer(bench_app, name="bench")
 app.add_typer(weights_app, name="weights")
 app.add_typer(dataset_app, name="dataset")
 app.command("detect")(detect)
+app.command("train")(train)
+app.command("evaluate")(evaluate)
+app.command("plot")(plot)
+app.command("models")(models)
 
 
 def main() -> None:

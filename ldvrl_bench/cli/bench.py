@@ -6,9 +6,10 @@ import json
 from pathlib import Path
 
 import typer
-from ldvrl_runtime.provenance import result_record, write_json_atomic
 from rich.console import Console
 from rich.table import Table
+
+from ldvrl_runtime.provenance import result_record, write_json_atomic
 
 bench_app = typer.Typer(no_args_is_help=True, help="Throughput and memory benchmarks.")
 
@@ -42,4 +43,35 @@ def env_cmd(
         t.add_column(col, justify="right")
     t.add_row(f"{res['steps_per_s']:.1f}", f"{res['frames_per_s']:.1f}", f"{res['renderer_frames_per_s']:.1f}",
               f"{res['env_to_renderer_ratio']:.2f}", f"{res['rss_delta_bytes'] / 2**20:.0f}")
+    Console().print(t)
+
+
+@bench_app.command("replay")
+def replay_cmd(
+    capacity: int = typer.Option(10_000, min=1, help="Transitions to fill the buffer with (paper 10,000)."),
+    input_kind: str = typer.Option("depth", "--input", help="Stored frames: depth (uint8 codes) or rgb."),
+    seed: int = typer.Option(0, help="Seed of the random observations, actions and sampling."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    out: Path | None = typer.Option(None, help="Also write the result record to this JSON file."),
+) -> None:
+    """Replay-buffer memory (bytes held, RSS growth) and sample throughput for a full buffer."""
+    from ldvrl_bench.agents.speed import bench_replay
+
+    try:
+        res = bench_replay(capacity=capacity, input_kind=input_kind, seed=seed)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    record = result_record("bench-replay", res, config={"capacity": capacity, "input_kind": input_kind}, seed=seed)
+    flat = {**res, "machine": record["machine"], "versions": record["versions"], "seed": seed}
+    if out is not None:
+        write_json_atomic(out, record)
+    if as_json:
+        typer.echo(json.dumps(flat, indent=2))
+        return
+    t = Table(title=f"replay buffer ({res['transitions']:,} transitions, {input_kind})")
+    for col in ("MB held", "RSS delta MB", "naive fp32 MB", "sample p50 ms", "transitions/s sampled"):
+        t.add_column(col, justify="right")
+    t.add_row(f"{res['bytes'] / 1e6:.0f}", f"{res['rss_delta_bytes'] / 1e6:.0f}",
+              f"{res['naive_float32_bytes'] / 1e6:.0f}", f"{res['sample_p50_ms']:.2f}",
+              f"{res['sample_transitions_per_s']:,.0f}")
     Console().print(t)

@@ -1,0 +1,374 @@
+"""Networks of the LDVRL agents (paper 4.3, Figs. 6-7) and of the Fig. 12 model-size comparison.
+
+The state representation (Fig. 7) is a 128-d vector computed from the frames by an *encoder*,
+concatenated with the 4 normalised bounding-box coordinates. Two interchangeable encoders:
+
+* :class:`FrameStackEncoder` (the paper's choice): the ``n_frames`` frames as input channels of one CNN
+  (16@5x5/4, 32@3x3/2, 64@3x3/1), then three fully connected layers down to 128.
+* :class:`LSTMEncoder` (the "conventional" sequence model the paper replaces): the same CNN applied to
+  each frame separately, fully connected layers, then an LSTM over the frames; its last hidden state
+  (128) is the state vector.
+
+Heads on top of ``concat(state, bbox)``:
+
+* :class:`QNetwork` (DQN): 8 Q-values.
+* :class:`DeterministicActor` (DDPG/TD3): 8 action scores in [-1, 1] (tanh); the executed action is
+  their argmax.
+* :class:`Critic` (DDPG/TD3/SAC): Q(s, a) for an 8-d action vector.
+* :class:`GaussianActor` (SAC): mean and log-std of an 8-d Gaussian (squashed by tanh).
+
+Inputs are the *normalised* tensors of :mod:`ldvrl_runtime.frames` (``normalize_depth`` /
+``normalize_rgb`` / ``normalize_bbox``): frames (B, n_frames * channels_per_frame, H, W) in [0, 1],
+frame-major channels, and boxes (B, 4). :func:`obs_to_arrays` turns an environment observation into
+exactly these arrays, and the replay buffer's batches go through the same functions.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ldvrl_runtime.actions import N_ACTIONS
+from ldvrl_runtime.frames import FrameSpec, normalize_bbox, normalize_depth, normalize_rgb
+
+ENCODERS = ("stack", "lstm")
+BBOX_DIM = 4
+
+#: The paper's three convolution layers: (out_channels, kernel, stride).
+PAPER_CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((16, 5, 4), (32, 3, 2), (64, 3, 1))
+#: Three fully connected layers down to the 128-d state vector (the paper gives only the 128).
+PAPER_FC_DIMS: tuple[int, ...] = (512, 256, 128)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture of one agent network (encoder + head).
+
+    Attributes:
+        encoder: "stack" (frames as channels, paper) or "lstm" (per-frame CNN, then an LSTM).
+        conv_layers: (out_channels, kernel, stride) per convolution layer.
+        fc_dims: widths of the fully connected layers after the CNN; the last one is the state size.
+            For the LSTM encoder, all but the last are per-frame layers and the last is the LSTM size.
+        head_hidden: hidden layer widths between concat(state, bbox) and the output (() = linear head,
+            the paper's Fig. 7 reading).
+    """
+
+    encoder: str = "stack"
+    conv_layers: tuple[tuple[int, int, int], ...] = PAPER_CONV_LAYERS
+    fc_dims: tuple[int, ...] = PAPER_FC_DIMS
+    head_hidden: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"NetworkConfig.encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        conv = tuple(tuple(int(v) for v in layer) for layer in self.conv_layers)
+        if not conv or any(len(layer) != 3 or min(layer) < 1 for layer in conv):
+            raise ValueError(f"NetworkConfig.conv_layers must be non-empty (out, kernel, stride) triples "
+                             f">= 1, got {self.conv_layers!r}")
+        object.__setattr__(self, "conv_layers", conv)
+        for name in ("fc_dims", "head_hidden"):
+            dims = tuple(int(v) for v in getattr(self, name))
+            if any(d < 1 for d in dims):
+                raise ValueError(f"NetworkConfig.{name} must hold positive widths, got {dims!r}")
+            object.__setattr__(self, name, dims)
+        if not self.fc_dims:
+            raise ValueError("NetworkConfig.fc_dims must have at least one layer (the state size)")
+
+    @property
+    def state_dim(self) -> int:
+        """Size of the encoder's output (the paper's 128-d state vector)."""
+        return self.fc_dims[-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NetworkConfig:
+        return cls(encoder=d["encoder"], conv_layers=tuple(tuple(x) for x in d["conv_layers"]),
+                   fc_dims=tuple(d["fc_dims"]), head_hidden=tuple(d["head_hidden"]))
+
+
+# ------------------------------------------------------------------------------------------ preprocessing
+
+
+def obs_to_arrays(obs: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
+    """One environment observation -> (frames, bbox), the network's normalised inputs (no batch axis).
+
+    Args:
+        obs: a TrackingEnv observation: ``depth_frames`` float (n, H, W) metres for depth input,
+            ``rgb_frames`` uint8 (n, H, W, 3) for RGB input, and ``bounding_box`` (4,) pixels.
+        spec: the frame spec the network was built for.
+
+    Returns:
+        frames float32 (spec.channels, H, W) in [0, 1] and bbox float32 (4,) (visible in [0, 1], else -1).
+
+    Raises:
+        ValueError: if a needed key is missing or has the wrong shape/dtype.
+    """
+    key = "depth_frames" if spec.input_kind == "depth" else "rgb_frames"
+    if key not in obs:
+        raise ValueError(f"observation has no {key!r} (needed for input_kind={spec.input_kind!r}); "
+                         f"keys: {sorted(obs)}")
+    if "bounding_box" not in obs:
+        raise ValueError(f"observation has no 'bounding_box'; keys: {sorted(obs)}")
+    raw = np.asarray(obs[key])
+    want: tuple[int, ...] = (spec.n_frames, spec.height, spec.width)
+    if spec.input_kind == "depth":
+        if raw.shape != want or not np.issubdtype(raw.dtype, np.floating):
+            raise ValueError(f"depth_frames must be float {want}, got {raw.dtype} {raw.shape}")
+        frames = normalize_depth(raw, spec.max_depth_m)
+    else:
+        want = (*want, 3)
+        if raw.shape != want or raw.dtype != np.uint8:
+            raise ValueError(f"rgb_frames must be uint8 {want}, got {raw.dtype} {raw.shape}")
+        frames = normalize_rgb(raw)
+    box = np.asarray(obs["bounding_box"])
+    if box.shape != (BBOX_DIM,):
+        raise ValueError(f"bounding_box must have shape (4,), got {box.shape}")
+    return frames, normalize_bbox(box, spec.width, spec.height)
+
+
+def check_inputs(frames: torch.Tensor, bbox: torch.Tensor, spec: FrameSpec) -> None:
+    """Raise a clear ValueError unless ``frames``/``bbox`` are a batch the network accepts."""
+    want = (spec.channels, spec.height, spec.width)
+    if frames.dim() != 4 or tuple(frames.shape[1:]) != want:
+        raise ValueError(f"frames must have shape (B, {want[0]}, {want[1]}, {want[2]}), got {tuple(frames.shape)}")
+    if not frames.is_floating_point():
+        raise ValueError(f"frames must be floating point (normalised to [0, 1]), got {frames.dtype}")
+    if bbox.dim() != 2 or bbox.shape[1] != BBOX_DIM or bbox.shape[0] != frames.shape[0]:
+        raise ValueError(f"bbox must have shape ({frames.shape[0]}, 4), got {tuple(bbox.shape)}")
+
+
+# ---------------------------------------------------------------------------------------------- encoders
+
+
+def _conv_trunk(in_channels: int, layers: Sequence[tuple[int, int, int]]) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    c = in_channels
+    for out, k, s in layers:
+        mods += [nn.Conv2d(c, out, kernel_size=k, stride=s), nn.ReLU()]
+        c = out
+    return nn.Sequential(*mods)
+
+
+def conv_output_shape(spec_hw: tuple[int, int], layers: Sequence[tuple[int, int, int]]) -> tuple[int, int]:
+    """Spatial size after the (unpadded) convolution layers; ValueError if the frame is too small."""
+    h, w = spec_hw
+    for out, k, s in layers:
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise ValueError(f"frames of {spec_hw[0]}x{spec_hw[1]} are too small for conv layer "
+                             f"{(out, k, s)} of {list(layers)}")
+    return h, w
+
+
+def _mlp(in_dim: int, dims: Sequence[int], *, last_activation: bool) -> tuple[nn.Sequential, int]:
+    mods: list[nn.Module] = []
+    d = in_dim
+    for i, width in enumerate(dims):
+        mods.append(nn.Linear(d, width))
+        if last_activation or i < len(dims) - 1:
+            mods.append(nn.ReLU())
+        d = width
+    return nn.Sequential(*mods), d
+
+
+class FrameStackEncoder(nn.Module):
+    """The paper's encoder: the frame stack as channels -> 3 conv layers -> FC layers -> state vector.
+
+    Args:
+        spec: input frames (size, number of frames, depth or RGB).
+        config: conv/FC layer sizes (``config.encoder`` is not consulted).
+    """
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig) -> None:
+        super().__init__()
+        self.spec = spec
+        h, w = conv_output_shape((spec.height, spec.width), config.conv_layers)
+        self.cnn = _conv_trunk(spec.channels, config.conv_layers)
+        self.fc, out_dim = _mlp(config.conv_layers[-1][0] * h * w, config.fc_dims, last_activation=True)
+        self.out_dim: int = out_dim
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        return self.fc(torch.flatten(self.cnn(frames), 1))
+
+
+class LSTMEncoder(nn.Module):
+    """Per-frame CNN + FC layers, then an LSTM over the ``n_frames`` steps (oldest first).
+
+    The state vector is the LSTM's last hidden state, of size ``config.fc_dims[-1]`` (same as the
+    frame-stack encoder's output).
+
+    Args:
+        spec: input frames (size, number of frames, depth or RGB).
+        config: conv layers; ``fc_dims[:-1]`` per-frame FC layers, ``fc_dims[-1]`` the LSTM size.
+    """
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig) -> None:
+        super().__init__()
+        self.spec = spec
+        h, w = conv_output_shape((spec.height, spec.width), config.conv_layers)
+        self.cnn = _conv_trunk(spec.channels_per_frame, config.conv_layers)
+        self.fc, feat = _mlp(config.conv_layers[-1][0] * h * w, config.fc_dims[:-1], last_activation=True)
+        self.lstm = nn.LSTM(input_size=feat, hidden_size=config.fc_dims[-1], batch_first=True)
+        self.out_dim: int = config.fc_dims[-1]
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        b = frames.shape[0]
+        n, c = self.spec.n_frames, self.spec.channels_per_frame
+        x = frames.reshape(b * n, c, frames.shape[-2], frames.shape[-1])  # frame-major channels
+        x = self.fc(torch.flatten(self.cnn(x), 1)).reshape(b, n, -1)
+        _, (h_n, _) = self.lstm(x)
+        return h_n[-1]
+
+
+def make_encoder(spec: FrameSpec, config: NetworkConfig) -> FrameStackEncoder | LSTMEncoder:
+    """The encoder named by ``config.encoder``."""
+    return FrameStackEncoder(spec, config) if config.encoder == "stack" else LSTMEncoder(spec, config)
+
+
+# ------------------------------------------------------------------------------------------------- heads
+
+
+class _EncoderHead(nn.Module):
+    """encoder(frames) ++ bbox [++ action] -> MLP head -> ``out_dim`` outputs."""
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, out_dim: int, extra_in: int = 0) -> None:
+        super().__init__()
+        self.spec = spec
+        self.config = config
+        self.encoder: FrameStackEncoder | LSTMEncoder = make_encoder(spec, config)
+        in_dim = self.encoder.out_dim + BBOX_DIM + extra_in
+        self.head, _ = _mlp(in_dim, (*config.head_hidden, out_dim), last_activation=False)
+
+    def features(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        """concat(state vector, bbox) in float32 (under bf16 autocast only the encoder runs in bf16)."""
+        return torch.cat([self.encoder(frames).float(), bbox.float()], dim=1)
+
+    def run_head(self, x: torch.Tensor) -> torch.Tensor:
+        """The head in float32 even under autocast: Q-values and action gaps keep full precision."""
+        with torch.autocast("cpu", enabled=False):
+            return self.head(x.float())
+
+
+class QNetwork(_EncoderHead):
+    """DQN's Q-network: (frames, bbox) -> Q-values of the ``n_actions`` actions (paper Figs. 6-7)."""
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS) -> None:
+        super().__init__(spec, config, n_actions)
+        self.n_actions = n_actions
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        return self.run_head(self.features(frames, bbox))
+
+
+class DeterministicActor(_EncoderHead):
+    """DDPG/TD3 actor: (frames, bbox) -> ``n_actions`` scores in [-1, 1]; the action is their argmax."""
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS) -> None:
+        super().__init__(spec, config, n_actions)
+        self.n_actions = n_actions
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.run_head(self.features(frames, bbox)))
+
+
+class Critic(_EncoderHead):
+    """Q(s, a) critic: (frames, bbox, action scores (B, n_actions)) -> (B,) values."""
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS) -> None:
+        super().__init__(spec, config, 1, extra_in=n_actions)
+        self.n_actions = n_actions
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([self.features(frames, bbox), action.float()], dim=1)
+        return self.run_head(x).squeeze(1)
+
+
+class GaussianActor(_EncoderHead):
+    """SAC actor: (frames, bbox) -> mean and log-std (clamped to [-20, 2]) of an 8-d Gaussian."""
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS) -> None:
+        super().__init__(spec, config, 2 * n_actions)
+        self.n_actions = n_actions
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.run_head(self.features(frames, bbox)).chunk(2, dim=1)
+        return mean, log_std.clamp(-20.0, 2.0)
+
+
+# ------------------------------------------------------------------------------- Fig. 12: model sizes
+
+
+@dataclass
+class AlgorithmNetworks:
+    """The networks one algorithm carries (online and target), for the Fig. 12 comparison."""
+
+    algo: str
+    networks: dict[str, nn.Module] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        per = {name: count_parameters(m) for name, m in self.networks.items()}
+        online = {k: v for k, v in per.items() if not k.startswith("target_")}
+        total = sum(per.values())
+        return {
+            "algo": self.algo,
+            "n_networks": len(per),
+            "n_online_networks": len(online),
+            "networks": per,
+            "online_parameters": sum(online.values()),
+            "total_parameters": total,
+            "size_mb": total * 4 / 1e6,  # float32 weights, MB = 10^6 bytes
+            "online_size_mb": sum(online.values()) * 4 / 1e6,
+        }
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of parameters (trainable or not) of ``module``."""
+    return sum(p.numel() for p in module.parameters())
+
+
+def algorithm_networks(algo: str, spec: FrameSpec, config: NetworkConfig,
+                       n_actions: int = N_ACTIONS) -> AlgorithmNetworks:
+    """Build every network ``algo`` carries, all from the same encoder architecture.
+
+    DQN: Q and target Q. DDPG: actor, critic and their targets. TD3: actor, twin critics and the
+    three targets. SAC (v2, Haarnoja et al. 2018b): Gaussian actor, twin critics and two target critics.
+
+    Raises:
+        ValueError: for an unknown ``algo``.
+    """
+    a = algo.lower()
+    nets: dict[str, nn.Module] = {}
+    if a == "dqn":
+        nets["q"] = QNetwork(spec, config, n_actions)
+        nets["target_q"] = copy.deepcopy(nets["q"])
+    elif a in ("ddpg", "td3"):
+        nets["actor"] = DeterministicActor(spec, config, n_actions)
+        critics = ["critic"] if a == "ddpg" else ["critic_1", "critic_2"]
+        for c in critics:
+            nets[c] = Critic(spec, config, n_actions)
+        for k in ["actor", *critics]:
+            nets[f"target_{k}"] = copy.deepcopy(nets[k])
+    elif a == "sac":
+        nets["actor"] = GaussianActor(spec, config, n_actions)
+        for c in ("critic_1", "critic_2"):
+            nets[c] = Critic(spec, config, n_actions)
+            nets[f"target_{c}"] = copy.deepcopy(nets[c])
+    else:
+        raise ValueError(f"algo must be one of dqn, ddpg, td3, sac; got {algo!r}")
+    return AlgorithmNetworks(a, nets)
+
+
+def model_size_table(spec: FrameSpec | None = None, config: NetworkConfig | None = None,
+                     algos: Sequence[str] = ("dqn", "ddpg", "td3", "sac")) -> list[dict[str, Any]]:
+    """Fig. 12: parameter counts and sizes of every algorithm, all built from the same encoder."""
+    spec = spec or FrameSpec()
+    config = config or NetworkConfig()
+    return [algorithm_networks(a, spec, config).summary() for a in algos]

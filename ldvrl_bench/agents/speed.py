@@ -1,0 +1,227 @@
+"""Where a training step's time goes: env step vs action selection vs replay sampling vs gradient update.
+
+Run ``python -m ldvrl_bench.agents.speed [--json FILE] [--compile] [--ddpg]`` (a few minutes). Every
+figure comes from :func:`ldvrl_runtime.timing.time_callable` (warm-up discarded, per-call samples),
+measuring the real agent's ``update`` on a full replay of random transitions with the paper's network.
+The update variants measured:
+
+* ``plain``: fp32, contiguous tensors, torch's default (foreach) Adam: "plain torch".
+* ``fused``: + the fused Adam kernel (identical update rule).
+* ``fused+cl``: + channels_last memory format (identical math): the default of both presets.
+* ``fused+cl+bf16``: + bfloat16 autocast in the forward passes (weights and optimiser stay fp32).
+* ``...+compile``: torch.compile of the networks (``--compile``; ~40 s of compilation first).
+
+each with 2 and 1 torch threads. The projection multiplies the per-step costs by a step count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
+from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+from ldvrl_bench.agents.replay import ReplayBuffer
+from ldvrl_runtime.frames import FrameSpec
+from ldvrl_runtime.provenance import result_record, write_json_atomic
+from ldvrl_runtime.timing import time_callable
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "plain": {"fused": False, "channels_last": False, "precision": "fp32"},
+    "fused": {"fused": True, "channels_last": False, "precision": "fp32"},
+    "fused+cl": {"fused": True, "channels_last": True, "precision": "fp32"},
+    "fused+cl+bf16": {"fused": True, "channels_last": True, "precision": "bf16"},
+}
+
+
+def random_replay(spec: FrameSpec, n: int, seed: int, action_shape: tuple[int, ...] = (),
+                  episode_len: int = 50) -> ReplayBuffer:
+    """A replay holding ``n`` transitions of random depth frames and boxes (episodes of ``episode_len``)."""
+    rng = np.random.default_rng(seed)
+    rb = ReplayBuffer(n, spec, action_shape=action_shape)
+    base = rng.uniform(0.0, spec.max_depth_m, size=(64, spec.n_frames, spec.height, spec.width)).astype(np.float32)
+
+    def obs(i: int) -> dict[str, np.ndarray]:
+        x1 = float(rng.uniform(0, spec.width - 10))
+        return {"depth_frames": base[i % 64], "bounding_box": np.array([x1, 20, x1 + 10, 40], np.float32)}
+
+    i = 0
+    while len(rb) < n:
+        rb.start_episode(obs(i))
+        for t in range(episode_len):
+            i += 1
+            act: Any = int(rng.integers(8)) if not action_shape else rng.uniform(-1, 1, action_shape)
+            rb.add(act, float(rng.uniform(-1, 1)), t == episode_len - 1, obs(i))
+            if len(rb) >= n:
+                break
+    return rb
+
+
+def time_update(algo: str, variant: dict[str, Any], threads: int, replay: ReplayBuffer, *, compile_nets: bool,
+                min_time_s: float, seed: int = 0) -> dict[str, Any]:
+    """Per-update latency of ``algo``'s real ``update`` (sampling included and timed separately)."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    spec = replay.spec
+    agent: DQNAgent | DDPGAgent
+    if algo == "dqn":
+        agent = DQNAgent(replace(DQNConfig.paper(), precision=variant["precision"],
+                                 channels_last=variant["channels_last"]), spec, fused_adam=variant["fused"])
+        if compile_nets:
+            agent.q = torch.compile(agent.q)  # type: ignore[assignment]
+            agent.target_q = torch.compile(agent.target_q)  # type: ignore[assignment]
+    else:
+        agent = DDPGAgent(replace(DDPGConfig.paper(), precision=variant["precision"],
+                                  channels_last=variant["channels_last"]), spec, fused_adam=variant["fused"])
+    rng = np.random.default_rng(seed)
+    batches = [replay.sample(64, rng) for _ in range(8)]
+    k = [0]
+
+    def step() -> None:
+        agent.update(batches[k[0] % len(batches)])
+        k[0] += 1
+
+    t0 = time.perf_counter()
+    step()
+    first_call_s = time.perf_counter() - t0
+    res = time_callable(step, warmup=5 if compile_nets else 3, min_runs=10, min_time_s=min_time_s)
+    sample = time_callable(lambda: replay.sample(64, rng), warmup=3, min_runs=20, min_time_s=0.3)
+    out = res.summary()
+    out.pop("samples_ms")
+    return {"update": out, "first_call_s": first_call_s, "sample_p50_ms": sample.p50_ms}
+
+
+def time_env_and_act(threads: int, steps: int, seed: int = 0) -> dict[str, Any]:
+    """TrackingEnv.step and one greedy forward (batch 1), as the training loop calls them."""
+    from ldvrl_bench.sim import EnvConfig, TrackingEnv
+
+    torch.set_num_threads(threads)
+    env = TrackingEnv(config=EnvConfig(), obs_mode="depth")
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    state: dict[str, Any] = {"obs": obs, "ep": 0}
+
+    def env_step() -> None:
+        o, _, term, trunc, _ = env.step(int(rng.integers(8)))
+        state["obs"] = o
+        if term or trunc:
+            state["ep"] += 1
+            state["obs"], _ = env.reset(seed=seed + state["ep"])
+
+    env_t = time_callable(env_step, warmup=3, min_runs=steps, min_time_s=1.0)
+    agent = DQNAgent(DQNConfig.paper(), env.frame_spec)
+    act_t = time_callable(lambda: agent.greedy_action(state["obs"]), warmup=3, min_runs=50, min_time_s=0.5)
+    env.close()
+    return {"env_step_p50_ms": env_t.p50_ms, "env_step_mean_ms": env_t.mean_ms,
+            "act_p50_ms": act_t.p50_ms, "act_mean_ms": act_t.mean_ms}
+
+
+def run(compile_nets: bool = False, ddpg: bool = False, min_time_s: float = 3.0,
+        thread_options: tuple[int, ...] = (2, 1), env_steps: int = 200) -> dict[str, Any]:
+    spec = FrameSpec()
+    replay = random_replay(spec, 10_000, seed=0)
+    updates: list[dict[str, Any]] = []
+    variants = dict(VARIANTS)
+    if compile_nets:
+        variants["fused+cl+compile"] = dict(VARIANTS["fused+cl"])
+    for threads in thread_options:
+        for name, v in variants.items():
+            r = time_update("dqn", v, threads, replay, compile_nets=name.endswith("compile"), min_time_s=min_time_s)
+            updates.append({"algo": "dqn", "variant": name, "threads": threads, **v, **r})
+            print(f"dqn  {name:18s} threads={threads}  p50 {r['update']['p50_ms']:6.1f} ms  "
+                  f"mean {r['update']['mean_ms']:6.1f} ms", flush=True)
+    if ddpg:
+        dreplay = random_replay(spec, 10_000, seed=0, action_shape=(8,))
+        for name in ("plain", "fused+cl", "fused+cl+bf16"):
+            r = time_update("ddpg", VARIANTS[name], thread_options[0], dreplay, compile_nets=False,
+                            min_time_s=min_time_s)
+            updates.append({"algo": "ddpg", "variant": name, "threads": thread_options[0], **VARIANTS[name], **r})
+            print(f"ddpg {name:18s} threads={thread_options[0]}  p50 {r['update']['p50_ms']:6.1f} ms", flush=True)
+    env = {t: time_env_and_act(t, env_steps) for t in thread_options}
+    for t, e in env.items():
+        print(f"env step (threads={t}) p50 {e['env_step_p50_ms']:.1f} ms, greedy act p50 {e['act_p50_ms']:.2f} ms")
+    return {"updates": updates, "env": {str(k): v for k, v in env.items()},
+            "replay_bytes": replay.nbytes}
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm", encoding="ascii") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len: int = 50, seed: int = 0,
+                 batch_size: int = 64, min_time_s: float = 1.0) -> dict[str, Any]:
+    """Fill a replay with ``capacity`` transitions of full-size random observations; memory and sampling.
+
+    Returns:
+        ``bytes`` (what the buffer's arrays hold), ``rss_delta_bytes`` (process RSS growth from before the
+        buffer exists to after it is full), the naive float32 (s, s') size for comparison, the fill rate
+        and sample throughput.
+    """
+    spec = FrameSpec(input_kind=input_kind)
+    rng = np.random.default_rng(seed)
+    pool: list[dict[str, np.ndarray]]
+    if input_kind == "depth":
+        pool = [{"depth_frames": rng.uniform(0, spec.max_depth_m, (spec.n_frames, spec.height, spec.width))
+                 .astype(np.float32)} for _ in range(16)]
+    else:
+        pool = [{"rgb_frames": rng.integers(0, 256, (spec.n_frames, spec.height, spec.width, 3), dtype=np.uint8)}
+                for _ in range(16)]
+    for i, o in enumerate(pool):
+        o["bounding_box"] = np.array([10 + i, 20, 40 + i, 50], dtype=np.float32)
+    rss0 = _rss_bytes()
+    rb = ReplayBuffer(capacity, spec)
+    t0 = time.perf_counter()
+    i = 0
+    while len(rb) < capacity:
+        rb.start_episode(pool[i % 16])
+        for t in range(episode_len):
+            i += 1
+            rb.add(int(rng.integers(8)), float(rng.uniform(-1, 1)), t == episode_len - 1, pool[i % 16])
+            if len(rb) >= capacity:
+                break
+    fill_s = time.perf_counter() - t0
+    rss1 = _rss_bytes()
+    sample = time_callable(lambda: rb.sample(batch_size, rng), warmup=3, min_runs=20, min_time_s=min_time_s)
+    obs_floats = int(np.prod(rb.frame_shape))
+    return {
+        "capacity": capacity, "transitions": len(rb), "input_kind": input_kind, "obs_slots": rb.obs_slots,
+        "episode_len": episode_len, "bytes": rb.nbytes, "rss_delta_bytes": rss1 - rss0,
+        "naive_float32_bytes": 2 * capacity * obs_floats * 4,
+        "bytes_per_transition": rb.nbytes / capacity,
+        "quantisation_max_error_m": spec.max_depth_m / 510 if input_kind == "depth" else 0.0,
+        "fill_transitions_per_s": capacity / fill_s, "batch_size": batch_size,
+        "sample_p50_ms": sample.p50_ms, "sample_batches_per_s": sample.throughput_per_s,
+        "sample_transitions_per_s": sample.throughput_per_s * batch_size,
+    }
+
+
+def project(update_ms: float, env_ms: float, act_ms: float, steps: int, warmup_steps: int = 1000,
+            updates_per_step: float = 1.0) -> float:
+    """Seconds of a run with ``steps`` training steps: warm-up env steps + (env + act + update) per step."""
+    return (warmup_steps * env_ms + steps * (env_ms + act_ms + updates_per_step * update_ms)) / 1000.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", help="write the result record here")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile)")
+    ap.add_argument("--ddpg", action="store_true", help="also time the DDPG update")
+    ap.add_argument("--min-time", type=float, default=3.0, help="seconds of timed updates per variant")
+    args = ap.parse_args()
+    res = run(compile_nets=args.compile, ddpg=args.ddpg, min_time_s=args.min_time)
+    if args.json:
+        write_json_atomic(args.json, result_record("agents-speed", res, config=vars(args), seed=0))
+    else:
+        print(json.dumps(res, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from ldvrl_bench.agents.dqn import DQNConfig
+from ldvrl_bench.agents.evaluation import bootstrap_ci, evaluate, summarize
+from ldvrl_bench.agents.networks import NetworkConfig
+from ldvrl_bench.agents.plotting import band, moving_average, plot_runs, t95
+from ldvrl_bench.agents.training import RunConfig, train
+
+TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 20, "success_steps": 15}
+
+
+def test_bootstrap_ci_covers_the_mean_and_shrinks_with_data():
+    rng = np.random.default_rng(0)
+    small = rng.normal(5.0, 1.0, 20)
+    big = rng.normal(5.0, 1.0, 2000)
+    lo, hi = bootstrap_ci(small)
+    assert lo < small.mean() < hi
+    lo2, hi2 = bootstrap_ci(big)
+    assert (hi2 - lo2) < (hi - lo) / 5
+    assert bootstrap_ci(small, seed=1) == bootstrap_ci(small, seed=1)
+    assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
+    # a 95% interval of a Bernoulli(0.5) sample of 100 is about +-0.1
+    coin = (rng.random(100) < 0.5).astype(float)
+    lo3, hi3 = bootstrap_ci(coin)
+    assert 0.15 < hi3 - lo3 < 0.25
+    with pytest.raises(ValueError, match="at least one"):
+        bootstrap_ci([])
+
+
+def test_summarize_reports_every_metric_with_a_ci():
+    recs = [{"length": 10, "return": 1.0, "success": True, "collision": False, "lost": False, "outcome": "success"},
+            {"length": 4, "return": -1.0, "success": False, "collision": True, "lost": False, "outcome": "collision"},
+            {"length": 6, "return": -0.5, "success": False, "collision": False, "lost": True, "outcome": "lost"}]
+    s = summarize(recs, n_boot=500)
+    assert s["success_rate"] == pytest.approx(1 / 3) and s["mean_length"] == pytest.approx(20 / 3)
+    assert s["mean_return"] == pytest.approx(-0.5 / 3) and s["collision_rate"] == pytest.approx(1 / 3)
+    assert s["lost_rate"] == pytest.approx(1 / 3)
+    for m in ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate"):
+        lo, hi = s[f"{m}_ci95"]
+        assert lo <= s[m] <= hi
+    assert s["outcomes"] == {"success": 1, "collision": 1, "lost": 1}
+
+
+def test_baselines_through_the_same_evaluation():
+    servo = evaluate(policy="servo", env="toy", episodes=10, seeds=[0, 1], n_boot=500)
+    rand = evaluate(policy="random", env="toy", episodes=10, seeds=[0, 1], n_boot=500)
+    assert servo["pooled"]["episodes"] == 20
+    assert servo["pooled"]["success_rate"] > rand["pooled"]["success_rate"] + 0.5
+    assert servo["pooled"]["mean_return"] > rand["pooled"]["mean_return"]
+    assert {r["env_seed"] % 2 for r in servo["episodes"]} == {1}  # held-out (odd) seeds
+    with pytest.raises(ValueError, match="either"):
+        evaluate()
+    with pytest.raises(ValueError, match="policy"):
+        evaluate(policy="greedy", env="toy")
+
+
+def test_evaluate_trained_runs_pools_and_reports_per_run(tmp_path):
+    cfg = DQNConfig(learning_starts=20, buffer_size=200, batch_size=4, network=NetworkConfig(fc_dims=(16,)))
+    for s in (0, 1):
+        train(RunConfig(episodes=2, seed=s, env="toy", env_kwargs=TINY_ENV, torch_threads=1, tensorboard=False),
+              cfg, tmp_path / f"s{s}", progress=False)
+    res = evaluate([tmp_path / "s0", tmp_path / "s1"], episodes=3, seeds=[5], n_boot=200)
+    assert res["pooled"]["episodes"] == 6 and len(res["per_source"]) == 2
+    assert all(r["length"] <= TINY_ENV["max_steps"] for r in res["episodes"])
+    with pytest.raises(ValueError, match="model.pt"):
+        evaluate([tmp_path / "missing"])
+
+
+def _fake_run(d, algo, seed, lengths):
+    d.mkdir(parents=True)
+    cfg = {"run": {"algo": algo, "seed": seed, "input_kind": "depth"},
+           "agent": {"preset": "paper", "network": {"encoder": "stack"}}}
+    (d / "config.json").write_text(json.dumps({"config": cfg}))
+    with open(d / "episodes.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["episode", "length", "return", "success"])
+        w.writeheader()
+        for i, n in enumerate(lengths):
+            w.writerow({"episode": i + 1, "length": n, "return": 0.5 * n, "success": int(n >= 50)})
+
+
+def test_plot_writes_figs_8_to_11_with_a_band_over_seeds(tmp_path):
+    rng = np.random.default_rng(0)
+    runs = []
+    for algo in ("dqn", "ddpg"):
+        for s in range(3):
+            d = tmp_path / f"{algo}{s}"
+            _fake_run(d, algo, s, np.clip(np.arange(60) + rng.integers(0, 5, 60), 1, 50))
+            runs.append(d)
+    res = plot_runs(runs, tmp_path / "plots", window=5, success_steps=50)
+    names = sorted(p.split("/")[-1] for p in res["figures"])
+    assert names == ["dqn_vs_ddpg.png", "fig10_dqn_return.png", "fig11_ddpg_return.png",
+                     "fig8_dqn_length.png", "fig9_ddpg_length.png"]
+    for f in res["figures"]:
+        with open(f, "rb") as fh:
+            assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert {g["seeds"] for g in res["groups"]} == {3}
+    assert (tmp_path / "plots" / "curves_summary.md").read_text().count("|") > 10
+    with pytest.raises(ValueError, match="not a training run"):
+        plot_runs([tmp_path / "nope"], tmp_path / "plots")
+
+
+def test_curve_helpers():
+    np.testing.assert_allclose(moving_average(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
+    mean, lo, hi = band([np.array([1.0, 2.0]), np.array([3.0, 4.0, 9.0])])
+    np.testing.assert_allclose(mean, [2.0, 3.0])
+    assert np.all(lo < mean) and np.all(hi > mean)
+    assert t95(2) == pytest.approx(4.303) and t95(100) == 1.96

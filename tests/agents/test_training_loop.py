@@ -1,0 +1,178 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ldvrl_bench.agents.ddpg import DDPGConfig
+from ldvrl_bench.agents.dqn import DQNConfig
+from ldvrl_bench.agents.evaluation import run_episodes
+from ldvrl_bench.agents.networks import NetworkConfig
+from ldvrl_bench.agents.toy_env import ToyTrackingEnv
+from ldvrl_bench.agents.training import (
+    TIME_FIELDS,
+    RunConfig,
+    eval_env_seed,
+    load_model,
+    train,
+    train_env_seed,
+)
+
+SMALL_NET = NetworkConfig(fc_dims=(64, 64), head_hidden=(64,))
+#: a smaller toy world for the plumbing tests (the learning test uses the default one)
+TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 20, "success_steps": 15}
+TOY = {"env_kwargs": TINY_ENV, "torch_threads": 1}
+
+
+def rows_of(run_dir):
+    with open(run_dir / "episodes.csv", newline="") as fh:
+        return [{k: v for k, v in r.items() if k not in TIME_FIELDS} for r in csv.DictReader(fh)]
+
+
+def test_dqn_learns_the_toy_task(tmp_path):
+    """A broken update, target, bootstrapping or replay fails this.
+
+    The toy task with ``reward_delay=1, lost_reward=0`` gives no reward that depends on the current
+    action, so telling actions apart needs bootstrapped values (a gamma=0 or target-less learner reaches
+    0-25% success here; random play ~16%, return ~4; the servo 100%, ~27).
+    """
+    env_kwargs = {"reward_delay": 1, "lost_reward": 0.0}
+    cfg = DQNConfig.tuned(learning_starts=200, buffer_size=5000, batch_size=32, learning_rate=1e-3,
+                          target_update_interval=100, exploration_fraction=0.4, precision="fp32",
+                          network=SMALL_NET)
+    rc = RunConfig(algo="dqn", episodes=40, seed=0, env="toy", env_kwargs=env_kwargs, checkpoint_every=100,
+                   tensorboard=False, torch_threads=1)
+    res = train(rc, cfg, tmp_path / "run", progress=False)
+    assert res.episodes_done == 40
+    agent, _ = load_model(tmp_path / "run" / "model.pt")
+    env = ToyTrackingEnv(**env_kwargs)
+    seeds = [eval_env_seed(0, i) for i in range(20)]
+    greedy = run_episodes(agent.policy(), env, seeds)
+    rng = np.random.default_rng(0)
+    rand = run_episodes(lambda o: int(rng.integers(8)), env, seeds)
+    greedy_return = np.mean([r["return"] for r in greedy])
+    assert np.mean([r["success"] for r in greedy]) >= 0.8
+    assert greedy_return >= 14.0
+    assert greedy_return > np.mean([r["return"] for r in rand]) + 8.0
+
+
+def _tiny_dqn():
+    return DQNConfig(learning_starts=30, buffer_size=300, batch_size=8, target_update_interval=20,
+                     learning_rate=1e-3, network=NetworkConfig(fc_dims=(16,)))
+
+
+def test_resumed_run_matches_an_uninterrupted_one(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=6, seed=3, env="toy", **TOY, checkpoint_every=2, tensorboard=True)
+    full = train(rc, _tiny_dqn(), tmp_path / "full", progress=False)
+    part = train(rc, _tiny_dqn(), tmp_path / "part", progress=False, stop_after_episodes=5)
+    assert part.episodes_done == 5 and not (tmp_path / "part" / "summary.json").exists()
+    latest = json.loads((tmp_path / "part" / "checkpoints" / "LATEST").read_text())
+    assert latest["episode"] == 4  # episode 5 finished after the last checkpoint: it is redone
+    resumed = train(rc, _tiny_dqn(), tmp_path / "part", resume=True, progress=False)
+    assert resumed.episodes_done == 6 and resumed.global_step == full.global_step
+    assert rows_of(tmp_path / "part") == rows_of(tmp_path / "full")
+    a, _ = load_model(tmp_path / "full" / "model.pt")
+    b, _ = load_model(tmp_path / "part" / "model.pt")
+    for p, q in zip(a.q.parameters(), b.q.parameters(), strict=True):
+        assert torch.equal(p, q)
+    # only the newest checkpoint is kept
+    assert [p.name for p in (tmp_path / "part" / "checkpoints").glob("ckpt-*")] == ["ckpt-000006"]
+
+
+def test_episode_seeds_are_deterministic_and_held_out(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=3, seed=1, env="toy", **TOY, tensorboard=False)
+    train(rc, _tiny_dqn(), tmp_path / "a", progress=False)
+    rows = rows_of(tmp_path / "a")
+    assert [int(r["env_seed"]) for r in rows] == [train_env_seed(1, int(r["env_episode"])) for r in rows]
+    train_seeds = {train_env_seed(s, k) for s in range(5) for k in range(1000)}
+    eval_seeds = {eval_env_seed(s, k) for s in range(5) for k in range(1000)}
+    assert not train_seeds & eval_seeds
+    train(rc, _tiny_dqn(), tmp_path / "b", progress=False)
+    assert rows_of(tmp_path / "a") == rows_of(tmp_path / "b")
+
+
+def test_run_directory_contents_and_records(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=2, seed=0, env="toy", **TOY, tensorboard=True)
+    train(rc, _tiny_dqn(), tmp_path / "r", progress=False)
+    d = tmp_path / "r"
+    rec = json.loads((d / "config.json").read_text())
+    assert rec["seed"] == 0 and "torch" in rec["versions"] and "cpu_model" in rec["machine"]
+    assert rec["config"]["agent"]["learning_starts"] == 30 and rec["config"]["run"]["env"] == "toy"
+    summary = json.loads((d / "summary.json").read_text())["results"]
+    assert summary["episodes"] == 2 and summary["peak_rss_bytes"] > 0
+    assert summary["warmup"]["steps"] == 30
+    assert any((d / "tb").iterdir())
+    rows = rows_of(d)
+    assert len(rows) == 2 and all(r["outcome"] in {"success", "lost", "truncated"} for r in rows)
+
+
+def test_existing_run_and_broken_checkpoints_give_clear_errors(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=2, seed=0, env="toy", **TOY, checkpoint_every=1, tensorboard=False)
+    train(rc, _tiny_dqn(), tmp_path / "r", progress=False)
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(rc, _tiny_dqn(), tmp_path / "r", progress=False)
+    with pytest.raises(ValueError, match="config differs"):
+        train(rc, DQNConfig(**{**_tiny_dqn().__dict__, "learning_rate": 0.1}), tmp_path / "r", resume=True,
+              progress=False)
+    agent_pt = tmp_path / "r" / "checkpoints" / "ckpt-000002" / "agent.pt"
+    agent_pt.write_bytes(agent_pt.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="agent.pt"):
+        train(RunConfig(**{**rc.to_dict(), "episodes": 3}), _tiny_dqn(), tmp_path / "r", resume=True,
+              progress=False)
+    (tmp_path / "r" / "checkpoints" / "LATEST").write_text("{not json")
+    with pytest.raises(ValueError, match="LATEST"):
+        train(rc, _tiny_dqn(), tmp_path / "r", resume=True, progress=False)
+    with pytest.raises(ValueError, match="config.json"):
+        train(rc, _tiny_dqn(), tmp_path / "nothing", resume=True, progress=False)
+
+
+def test_ddpg_trains_resumes_and_saves_a_policy(tmp_path):
+    cfg = DDPGConfig(learning_starts=30, buffer_size=300, batch_size=8, network=NetworkConfig(fc_dims=(16,)))
+    rc = RunConfig(algo="ddpg", episodes=3, seed=0, env="toy", **TOY, checkpoint_every=1, tensorboard=False)
+    full = train(rc, cfg, tmp_path / "full", progress=False)
+    train(rc, cfg, tmp_path / "part", progress=False, stop_after_episodes=2)
+    train(rc, cfg, tmp_path / "part", resume=True, progress=False)
+    assert rows_of(tmp_path / "part") == rows_of(tmp_path / "full")
+    agent, rec = load_model(tmp_path / "full" / "model.pt")
+    assert rec["algo"] == "ddpg" and full.summary["train_steps"] > 0
+    obs, _ = ToyTrackingEnv(**TINY_ENV).reset(seed=0)
+    assert 0 <= agent.policy()(obs) < 8
+
+
+def test_rgb_and_lstm_variants_train(tmp_path):
+    cfg = DQNConfig(learning_starts=20, buffer_size=200, batch_size=4,
+                    network=NetworkConfig(encoder="lstm", fc_dims=(16, 8)))
+    rc = RunConfig(algo="dqn", episodes=1, seed=0, env="toy", **TOY, input_kind="rgb", tensorboard=False)
+    res = train(rc, cfg, tmp_path / "r", progress=False)
+    assert res.summary["train_steps"] > 0
+    agent, _ = load_model(tmp_path / "r" / "model.pt")
+    assert agent.spec.input_kind == "rgb" and agent.config.network.encoder == "lstm"
+
+
+def test_run_config_validation():
+    for field, value in [("algo", "ppo"), ("episodes", 0), ("env", "atari"), ("input_kind", "seg"),
+                         ("checkpoint_every", 0), ("torch_threads", 0)]:
+        with pytest.raises(ValueError, match=field):
+            RunConfig(**{field: value})
+
+
+def test_ship_model_adds_sha256_to_the_manifest(tmp_path):
+    import hashlib
+
+    from ldvrl_bench.agents.training import ship_model
+
+    rc = RunConfig(algo="dqn", episodes=1, seed=0, env="toy", **TOY, tensorboard=False)
+    train(rc, _tiny_dqn(), tmp_path / "r", progress=False)
+    wd = tmp_path / "weights"
+    wd.mkdir()
+    (wd / "manifest.json").write_text(json.dumps({"format": "x", "files": {"other.cfg": {"sha256": "ab"}}}))
+    ship_model(tmp_path / "r", wd, "dqn-test")
+    m = json.loads((wd / "manifest.json").read_text())
+    assert m["files"]["other.cfg"] == {"sha256": "ab"}  # merged, not rewritten
+    digest = hashlib.sha256((wd / "dqn-test.pt").read_bytes()).hexdigest()
+    assert m["files"]["dqn-test.pt"]["sha256"] == digest
+    agent, _ = load_model(wd / "dqn-test.pt")
+    assert agent.algo == "dqn"
+    with pytest.raises(ValueError, match="model.pt"):
+        ship_model(tmp_path / "nothing", wd, "x")

@@ -1,0 +1,92 @@
+"""`train`, `evaluate`, `plot`, `models` and `bench replay` on tiny budgets (the toy task)."""
+
+import json
+
+from typer.testing import CliRunner
+
+from ldvrl_bench.cli import app
+
+runner = CliRunner(env={"COLUMNS": "250"})  # wide: no wrapping inside paths
+
+
+def flat(output: str) -> str:
+    """CLI output without rich's box drawing and line wrapping, for substring checks."""
+    return " ".join(output.replace("│", " ").replace("╭", " ").replace("╰", " ").split())
+TINY = ["--env", "toy", "--env-set", "width=32", "--env-set", "height=32", "--env-set", "n_frames=2",
+        "--env-set", "max_steps=15", "--threads", "1", "--no-progress", "--no-tensorboard",
+        "--set", "learning_starts=20", "--set", "buffer_size=200", "--set", "batch_size=4",
+        "--set", "network.fc_dims=[16]"]
+
+
+def test_train_resume_evaluate_plot(tmp_path):
+    out = tmp_path / "run"
+    res = runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", "--seed", "1",
+                              "--checkpoint-every", "1", *TINY])
+    assert res.exit_code == 0, res.output
+    assert "done: 2 episodes" in flat(res.output)
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["agent"]["learning_starts"] == 20 and cfg["agent"]["network"]["fc_dims"] == [16]
+    assert cfg["env"]["width"] == 32 and cfg["run"]["seed"] == 1
+    # same --out without --resume is refused; --resume extends the run
+    again = runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", *TINY])
+    assert again.exit_code != 0 and "already holds a run" in flat(again.output)
+    res = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "3", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert len((out / "episodes.csv").read_text().strip().splitlines()) == 1 + 3
+
+    ev = runner.invoke(app, ["evaluate", "--run", str(out), "--episodes", "2", "--seeds", "0,1", "--json",
+                             "--n-boot", "200", "--out", str(tmp_path / "eval.json")])
+    assert ev.exit_code == 0, ev.output
+    data = json.loads(ev.output)
+    assert data["episodes"] == 4
+    for key in ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate"):
+        assert key in data and len(data[f"{key}_ci95"]) == 2
+    rec = json.loads((tmp_path / "eval.json").read_text())
+    assert rec["kind"] == "evaluate" and len(rec["results"]["episodes"]) == 4 and "versions" in rec
+
+    table = runner.invoke(app, ["evaluate", "--policy", "servo", "--env", "toy", "--episodes", "2",
+                                "--n-boot", "200", "--no-progress"])
+    assert table.exit_code == 0, table.output
+    assert "success_rate" in table.output
+
+    pl = runner.invoke(app, ["plot", str(out), "--out", str(tmp_path / "plots"), "--window", "2"])
+    assert pl.exit_code == 0, pl.output
+    assert (tmp_path / "plots" / "fig8_dqn_length.png").is_file()
+    assert (tmp_path / "plots" / "fig10_dqn_return.png").is_file()
+
+
+def test_train_rejects_bad_options(tmp_path):
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), "--algo", "ppo", *TINY])
+    assert res.exit_code != 0 and "dqn or ddpg" in flat(res.output)
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY, "--set", "learning_rate=-1"])
+    assert res.exit_code != 0 and "learning_rate" in flat(res.output)
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY, "--set", "nonsense=1"])
+    assert res.exit_code != 0 and "nonsense" in flat(res.output)
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "y"), "--resume"])
+    assert res.exit_code != 0 and "config.json" in flat(res.output)
+    res = runner.invoke(app, ["evaluate", "--policy", "servo", "--env", "toy", "--seeds", "a,b"])
+    assert res.exit_code != 0 and "seeds" in flat(res.output)
+
+
+def test_models_reproduces_fig12():
+    res = runner.invoke(app, ["models", "--json"])
+    assert res.exit_code == 0, res.output
+    rows = {r["algo"]: r for r in json.loads(res.output)["results"]}
+    assert set(rows) == {"dqn", "ddpg", "td3", "sac"}
+    assert rows["dqn"]["total_parameters"] < rows["ddpg"]["total_parameters"] < rows["td3"]["total_parameters"]
+    assert rows["dqn"]["networks"]["q"] == rows["dqn"]["networks"]["target_q"]
+    table = runner.invoke(app, ["models", "--encoder", "lstm", "--input", "rgb"])
+    assert table.exit_code == 0 and "DQN" in table.output and "lstm" in flat(table.output)
+    bad = runner.invoke(app, ["models", "--encoder", "gru"])
+    assert bad.exit_code != 0 and "encoder" in flat(bad.output)
+
+
+def test_bench_replay_json():
+    res = runner.invoke(app, ["bench", "replay", "--capacity", "500", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output)
+    assert data["transitions"] == 500
+    # uint8 observations stored once: ~46 KB per transition (+10% slack) vs 369 KB naive
+    assert data["bytes"] < 0.2 * data["naive_float32_bytes"]
+    assert data["rss_delta_bytes"] > 0.5 * data["bytes"]  # the pages are really written
+    assert data["sample_transitions_per_s"] > 0 and "machine" in data and "versions" in data
