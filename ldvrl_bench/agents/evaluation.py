@@ -127,7 +127,8 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     """Evaluate trained runs (greedy) or a baseline on held-out episodes.
 
     Args:
-        runs: run directories (their ``model.pt`` and env configuration are used); or empty with ``policy``.
+        runs: run directories (their ``model.pt`` and env configuration are used) or ``.pt`` model files;
+            or empty with ``policy``.
         policy: "random" or "servo" to evaluate a baseline instead of runs.
         episodes: episodes per (run or baseline, evaluation seed).
         seeds: evaluation seeds; episode i of seed s uses env seed ``eval_env_seed(s, i)``.
@@ -153,7 +154,8 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     Built = tuple[Any, Callable[..., int], Callable[[], None]]
     sources: list[tuple[str, Callable[[], Built]]] = []
     for run in runs:
-        model = Path(run) / "model.pt"
+        # a run directory, or a shipped model file (weights/NAME.pt)
+        model = Path(run) if Path(run).suffix == ".pt" else Path(run) / "model.pt"
         if not model.is_file():
             raise ValueError(f"run {run} has no trained model: {model} does not exist")
         sources.append((str(run), functools.partial(_build_from_model, model)))

@@ -44,6 +44,17 @@ def test_train_resume_evaluate_plot(tmp_path):
     rec = json.loads((tmp_path / "eval.json").read_text())
     assert rec["kind"] == "evaluate" and len(rec["results"]["episodes"]) == 4 and "versions" in rec
 
+    # a shipped model file (weights/NAME.pt) evaluates exactly like its run directory
+    from ldvrl_bench.agents.training import ship_model
+
+    shipped = ship_model(out, tmp_path / "weights", "tiny")
+    assert set(shipped) == {"tiny.pt", "tiny.json"}
+    ev2 = runner.invoke(app, ["evaluate", "--run", str(tmp_path / "weights" / "tiny.pt"), "--episodes", "2",
+                              "--seeds", "0,1", "--json", "--n-boot", "200"])
+    assert ev2.exit_code == 0, ev2.output
+    data2 = json.loads(ev2.output)
+    assert (data2["success_rate"], data2["mean_return"]) == (data["success_rate"], data["mean_return"])
+
     table = runner.invoke(app, ["evaluate", "--policy", "servo", "--env", "toy", "--episodes", "2",
                                 "--n-boot", "200", "--no-progress"])
     assert table.exit_code == 0, table.output
