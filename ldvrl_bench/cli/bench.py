@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -12,6 +13,18 @@ from rich.table import Table
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
 bench_app = typer.Typer(no_args_is_help=True, help="Throughput and memory benchmarks.")
+
+
+def _emit(kind: str, res: dict[str, Any], config: dict[str, Any], seed: int, out: Path | None,
+          as_json: bool) -> bool:
+    """Write the result record to ``out`` (if given); print the flat JSON if asked. True when printed."""
+    record = result_record(kind, res, config=config, seed=seed)
+    if out is not None:
+        write_json_atomic(out, record)
+    if as_json:
+        flat = {**res, "machine": record["machine"], "versions": record["versions"], "seed": seed}
+        typer.echo(json.dumps(flat, indent=2))
+    return as_json
 
 
 @bench_app.command("env")
@@ -31,12 +44,7 @@ def env_cmd(
         res = bench_env(steps=steps, seed=seed, config=cfg, obs_mode=obs_mode)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
-    record = result_record("bench-env", res, config={"env": cfg.to_dict(), "obs_mode": obs_mode}, seed=seed)
-    flat = {**res, "machine": record["machine"], "versions": record["versions"], "seed": seed}
-    if out is not None:
-        write_json_atomic(out, record)
-    if as_json:
-        typer.echo(json.dumps(flat, indent=2))
+    if _emit("bench-env", res, {"env": cfg.to_dict(), "obs_mode": obs_mode}, seed, out, as_json):
         return
     t = Table(title=f"env throughput ({res['steps']} steps, obs_mode={obs_mode})")
     for col in ("steps/s", "frames/s", "renderer frames/s", "env/renderer", "env RSS MB"):
@@ -61,12 +69,7 @@ def replay_cmd(
         res = bench_replay(capacity=capacity, input_kind=input_kind, seed=seed)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
-    record = result_record("bench-replay", res, config={"capacity": capacity, "input_kind": input_kind}, seed=seed)
-    flat = {**res, "machine": record["machine"], "versions": record["versions"], "seed": seed}
-    if out is not None:
-        write_json_atomic(out, record)
-    if as_json:
-        typer.echo(json.dumps(flat, indent=2))
+    if _emit("bench-replay", res, {"capacity": capacity, "input_kind": input_kind}, seed, out, as_json):
         return
     t = Table(title=f"replay buffer ({res['transitions']:,} transitions, {input_kind})")
     for col in ("MB held", "RSS delta MB", "naive fp32 MB", "sample p50 ms", "transitions/s sampled"):
