@@ -38,6 +38,7 @@ from ldvrl_bench.agents.common import rng_state, seed_everything, set_rng_state,
 from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig, linear_epsilon
 from ldvrl_bench.agents.replay import ReplayBuffer
+from ldvrl_runtime.detectors.model_files import update_dir_manifest
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
@@ -546,16 +547,6 @@ def _summarize(rows: list[dict[str, Any]], loop: dict[str, Any], replay: ReplayB
     }
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str) -> dict[str, Any]:
     """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
     ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
@@ -580,10 +571,5 @@ def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[s
     record = {"source_run": str(run), "config": json.loads(cfg.read_text(encoding="utf-8")),
               "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
     write_json_atomic(dst_cfg, record)
-    manifest_p = wd / "manifest.json"
-    manifest = (json.loads(manifest_p.read_text(encoding="utf-8")) if manifest_p.is_file()
-                else {"format": "ldvrl-bench weights manifest v1", "files": {}})
-    for p in (dst_model, dst_cfg):
-        manifest.setdefault("files", {})[p.name] = {"sha256": _sha256(p), "bytes": p.stat().st_size}
-    write_json_atomic(manifest_p, manifest)
+    manifest = json.loads(update_dir_manifest(wd, [dst_model.name, dst_cfg.name]).read_text(encoding="utf-8"))
     return {p.name: manifest["files"][p.name] for p in (dst_model, dst_cfg)}

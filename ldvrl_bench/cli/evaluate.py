@@ -33,7 +33,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def evaluate(
-    run: list[Path] = typer.Option([], "--run", help="Run directory with a model.pt, or a .pt model file (repeatable)."),
+    run: list[Path] = typer.Option([], "--run", help="Run dir with a model.pt, or a .pt model file (repeatable)."),
     policy: str | None = typer.Option(None, help="Evaluate a baseline instead: random or servo."),
     episodes: int = typer.Option(20, min=1, help="Episodes per (run or baseline, seed)."),
     seeds: str = typer.Option("0", help="Held-out evaluation seeds, e.g. 0,1,2 or 0-2."),

@@ -13,14 +13,13 @@ both (mish, leaky, grouped route, shortcut, SPP maxpools, upsample, two heads) f
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_net_size
-from ldvrl_runtime.detectors.model_files import DIR_MANIFEST_NAME, sha256_file
+from ldvrl_runtime.detectors.model_files import update_dir_manifest
 
 ARCHITECTURES = ("yolov4-tiny", "yolov4")
 CLASS_COUNTS = (1, 80)
@@ -333,29 +332,5 @@ def write_shipped_cfgs(out_dir: str | os.PathLike[str]) -> dict[str, Path]:
                 path = out / name
                 path.write_text(text, encoding="utf-8", newline="\n")
                 written[name] = path
-    write_dir_manifest(out, sorted(written))
+    update_dir_manifest(out, sorted(written))
     return written
-
-
-def write_dir_manifest(folder: str | os.PathLike[str], names: list[str]) -> Path:
-    """Write ``folder/manifest.json`` with the sha256 and size of each of ``names``.
-
-    Args:
-        folder: the folder.
-        names: file names (inside ``folder``) to list.
-
-    Returns:
-        The manifest path.
-    """
-    d = Path(folder)
-    files = {}
-    for n in sorted(names):
-        p = d / n
-        files[n] = {"sha256": sha256_file(p), "bytes": p.stat().st_size}
-    manifest = {"format": "ldvrl-bench weights manifest v1",
-                "note": "sha256 of every file shipped in this folder; checked when a detector loads one. "
-                        "Regenerate with `ldvrl-bench weights cfgs --out weights`.",
-                "files": files}
-    path = d / DIR_MANIFEST_NAME
-    path.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-    return path

@@ -19,7 +19,7 @@ from ldvrl_bench.yolo.cfgs import (
     yolov4_tiny_cfg,
 )
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, parse_size
-from ldvrl_runtime.detectors.model_files import sha256_file
+from ldvrl_runtime.detectors.model_files import sha256_file, update_dir_manifest
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 
@@ -75,9 +75,23 @@ def test_default_size_is_a_padded_frame():
 def test_shipped_cfgs_are_what_the_generator_writes(tmp_path):
     fresh = write_shipped_cfgs(tmp_path)
     assert len(fresh) == len(ARCHITECTURES) * len(CLASS_COUNTS) * len(INPUT_KINDS) == 8
-    for name in [*fresh, "manifest.json"]:
+    for name in fresh:
         assert (WEIGHTS_DIR / name).read_bytes() == (tmp_path / name).read_bytes(), (
             f"weights/{name} is stale: run `ldvrl-bench weights cfgs --out weights`")
+    shipped = json.loads((WEIGHTS_DIR / "manifest.json").read_text())["files"]
+    regenerated = json.loads((tmp_path / "manifest.json").read_text())["files"]
+    assert {n: shipped[n] for n in fresh} == regenerated
+
+
+def test_regenerating_cfgs_keeps_other_manifest_entries(tmp_path):
+    (tmp_path / "model.pt").write_bytes(b"trained")
+    update_dir_manifest(tmp_path, ["model.pt"])
+    write_shipped_cfgs(tmp_path)
+    files = json.loads((tmp_path / "manifest.json").read_text())["files"]
+    assert "model.pt" in files and len(files) == 9
+    (tmp_path / "model.pt").unlink()
+    write_shipped_cfgs(tmp_path)
+    assert "model.pt" not in json.loads((tmp_path / "manifest.json").read_text())["files"]
 
 
 def test_manifest_lists_every_shipped_file_with_its_sha256():

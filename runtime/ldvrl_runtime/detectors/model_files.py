@@ -111,3 +111,39 @@ def verify_model_file(path: str | os.PathLike[str], regenerate_hint: str) -> dic
                                  f"the shipped file was edited; regenerate it with `{regenerate_hint}`")
     trained = None if sidecar is None else sidecar.get("trained")
     return {"sha256": digest, "sidecar": sidecar, "dir_manifest": listed, "trained": trained}
+
+
+def update_dir_manifest(folder: str | os.PathLike[str], names: list[str]) -> Path:
+    """Record the sha256 and size of ``names`` in ``folder/manifest.json``, atomically.
+
+    Entries of other files are kept while those files exist (the cfgs and a shipped trained model can
+    be written by different commands without one erasing the other); entries of vanished files go.
+
+    Args:
+        folder: the folder (``weights/``).
+        names: file names inside ``folder`` to (re)hash.
+
+    Returns:
+        The manifest path.
+    """
+    d = Path(folder)
+    path = d / DIR_MANIFEST_NAME
+    old: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8")).get("files", {})
+        except (json.JSONDecodeError, AttributeError) as e:
+            raise ValueError(f"{path} is not a valid manifest ({e}); delete it and regenerate") from e
+    files = {n: e for n, e in old.items() if (d / n).is_file()}
+    for n in names:
+        p = d / n
+        files[n] = {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+    manifest = {"format": "ldvrl-bench weights manifest v1",
+                "note": "sha256 of every file shipped in this folder; checked on load. Cfgs: "
+                        "`ldvrl-bench weights cfgs --out weights`; trained models: ship_model().",
+                "files": dict(sorted(files.items()))}
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
