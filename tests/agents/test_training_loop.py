@@ -166,10 +166,13 @@ def test_ship_model_adds_sha256_to_the_manifest(tmp_path):
     train(rc, _tiny_dqn(), tmp_path / "r", progress=False)
     wd = tmp_path / "weights"
     wd.mkdir()
-    (wd / "manifest.json").write_text(json.dumps({"format": "x", "files": {"other.cfg": {"sha256": "ab"}}}))
+    (wd / "other.cfg").write_text("[net]\n")
+    (wd / "manifest.json").write_text(json.dumps({"format": "x", "files": {"other.cfg": {"sha256": "ab"},
+                                                                          "gone.cfg": {"sha256": "cd"}}}))
     ship_model(tmp_path / "r", wd, "dqn-test")
     m = json.loads((wd / "manifest.json").read_text())
     assert m["files"]["other.cfg"] == {"sha256": "ab"}  # merged, not rewritten
+    assert "gone.cfg" not in m["files"]  # entries of files no longer there are dropped
     digest = hashlib.sha256((wd / "dqn-test.pt").read_bytes()).hexdigest()
     assert m["files"]["dqn-test.pt"]["sha256"] == digest
     agent, _ = load_model(wd / "dqn-test.pt")
