@@ -93,9 +93,16 @@ def test_models_reproduces_fig12():
 
 
 def test_bench_replay_json():
-    res = runner.invoke(app, ["bench", "replay", "--capacity", "500", "--json"])
-    assert res.exit_code == 0, res.output
-    data = json.loads(res.output)
+    # a fresh process: inside the test session, memory freed by earlier tests can absorb the buffer and
+    # hide its RSS growth
+    import subprocess
+    import sys
+
+    code = "from ldvrl_bench.cli import main; main()"
+    res = subprocess.run([sys.executable, "-c", code, "bench", "replay", "--capacity", "500", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    data = json.loads(res.stdout[res.stdout.index("{"):])
     assert data["transitions"] == 500
     # uint8 observations stored once: ~46 KB per transition (+10% slack) vs 369 KB naive
     assert data["bytes"] < 0.2 * data["naive_float32_bytes"]
