@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import fields
-from typing import Any
+from dataclasses import asdict, fields
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -114,3 +114,33 @@ def validate_config(cfg: Any, name: str) -> None:
         raise bad("precision", f"must be one of {PRECISIONS}")
     if cfg.max_grad_norm is not None and not cfg.max_grad_norm > 0:
         raise bad("max_grad_norm", "must be > 0 or None")
+
+
+class PresetConfig:
+    """What the algorithms' config dataclasses share: presets by name and a dict round trip.
+
+    Subclasses are frozen dataclasses with a ``network`` field and ``paper`` / ``tuned`` classmethods,
+    and set ``ALGO`` (for messages) and ``PRESETS``.
+    """
+
+    ALGO: ClassVar[str] = "agent"
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper", "tuned")
+
+    @classmethod
+    def preset_named(cls, name: str, **overrides: Any) -> Any:
+        """The ``paper`` or ``tuned`` preset with ``overrides`` applied."""
+        if name not in cls.PRESETS:
+            raise ValueError(f"{cls.ALGO} preset must be one of {cls.PRESETS}, got {name!r}")
+        return getattr(cls, name)(**overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Any:
+        from ldvrl_bench.agents.networks import NetworkConfig
+
+        d = dict(d)
+        d["network"] = NetworkConfig.from_dict(d["network"])
+        return cls(**d)
+

@@ -15,14 +15,15 @@ coefficient of the target (rho = 1 - tau), i.e. tau = 0.01; ``tau=0.99`` gives t
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from ldvrl_bench.agents.common import (
+    PresetConfig,
     autocast,
     batch_to_tensors,
     make_adam,
@@ -40,7 +41,7 @@ DDPG_PRESETS = ("paper", "tuned")
 
 
 @dataclass(frozen=True)
-class DDPGConfig:
+class DDPGConfig(PresetConfig):
     """DDPG hyperparameters (CleanRL style). Paper values unless noted.
 
     Attributes:
@@ -65,6 +66,10 @@ class DDPGConfig:
         precision: "fp32" or "bf16" (bf16 autocast of the encoders in the update; heads, weights, Adam fp32).
         channels_last: channels_last memory format for conv layers.
     """
+
+    ALGO: ClassVar[str] = "DDPG"
+    PRESETS: ClassVar[tuple[str, ...]] = DDPG_PRESETS
+
 
     preset: str = "paper"
     buffer_size: int = 10_000
@@ -112,20 +117,6 @@ class DDPGConfig:
                    precision="bf16", network=NetworkConfig(head_hidden=(256,)))
         return replace(base, **overrides)
 
-    @classmethod
-    def preset_named(cls, name: str, **overrides: Any) -> DDPGConfig:
-        if name not in DDPG_PRESETS:
-            raise ValueError(f"DDPG preset must be one of {DDPG_PRESETS}, got {name!r}")
-        return cls.paper(**overrides) if name == "paper" else cls.tuned(**overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DDPGConfig:
-        d = dict(d)
-        d["network"] = NetworkConfig.from_dict(d["network"])
-        return cls(**d)
 
 
 def ddpg_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor,

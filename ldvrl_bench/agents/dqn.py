@@ -16,14 +16,15 @@ Options that depart from the paper (all off in the paper preset): Double DQN tar
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from ldvrl_bench.agents.common import (
+    PresetConfig,
     autocast,
     batch_to_tensors,
     hard_update,
@@ -42,7 +43,7 @@ DQN_PRESETS = ("paper", "tuned")
 
 
 @dataclass(frozen=True)
-class DQNConfig:
+class DQNConfig(PresetConfig):
     """DQN hyperparameters (CleanRL style: one field, one line). Paper values unless noted.
 
     Attributes:
@@ -69,6 +70,10 @@ class DQNConfig:
         precision: "fp32" or "bf16" (bf16 autocast of the encoders in the update; heads, weights, Adam fp32).
         channels_last: channels_last memory format for conv layers (same math, faster on CPU).
     """
+
+    ALGO: ClassVar[str] = "DQN"
+    PRESETS: ClassVar[tuple[str, ...]] = DQN_PRESETS
+
 
     preset: str = "paper"
     buffer_size: int = 10_000
@@ -128,20 +133,6 @@ class DQNConfig:
                    network=NetworkConfig(head_hidden=(256,)))
         return replace(base, **overrides)
 
-    @classmethod
-    def preset_named(cls, name: str, **overrides: Any) -> DQNConfig:
-        if name not in DQN_PRESETS:
-            raise ValueError(f"DQN preset must be one of {DQN_PRESETS}, got {name!r}")
-        return cls.paper(**overrides) if name == "paper" else cls.tuned(**overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DQNConfig:
-        d = dict(d)
-        d["network"] = NetworkConfig.from_dict(d["network"])
-        return cls(**d)
 
 
 def dqn_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor, gamma: float,
