@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_runtime.provenance import read_json_key
+
 # two-sided 95% Student-t critical values, by degrees of freedom
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
         10: 2.228, 12: 2.179, 15: 2.131, 20: 2.086, 30: 2.042}
@@ -49,10 +51,7 @@ def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     for p in (cfg_p, csv_p):
         if not p.is_file():
             raise ValueError(f"{d} is not a training run: {p} does not exist")
-    try:
-        cfg = json.loads(cfg_p.read_text(encoding="utf-8"))["config"]
-    except (json.JSONDecodeError, KeyError) as e:
-        raise ValueError(f"run config is corrupt: {cfg_p} ({e})") from e
+    cfg = read_json_key(cfg_p, "config", "run config")
     with open(csv_p, newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:

@@ -40,7 +40,7 @@ from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig, linear_epsilon
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.detectors.model_files import update_dir_manifest
 from ldvrl_runtime.frames import FrameSpec
-from ldvrl_runtime.provenance import result_record, write_json_atomic
+from ldvrl_runtime.provenance import read_json_key, result_record, write_json_atomic
 
 ALGOS = ("dqn", "ddpg")
 ENVS = ("uav", "toy")
@@ -225,10 +225,7 @@ def latest_checkpoint(ckpt_root: Path) -> Path:
     manifest = d / "manifest.json"
     if not manifest.is_file():
         raise ValueError(f"checkpoint file missing: {manifest}")
-    try:
-        files = json.loads(manifest.read_text(encoding="utf-8"))["files"]
-    except (json.JSONDecodeError, KeyError) as e:
-        raise ValueError(f"checkpoint file is corrupt or truncated: {manifest} ({e})") from e
+    files = read_json_key(manifest, "files", "checkpoint file")
     for fname, size in files.items():
         p = d / fname
         if not p.is_file():
@@ -336,10 +333,7 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
     if resume:
         if not cfg_path.is_file():
             raise ValueError(f"cannot resume: {cfg_path} does not exist")
-        try:
-            saved = json.loads(cfg_path.read_text(encoding="utf-8"))["config"]
-        except (json.JSONDecodeError, KeyError) as e:
-            raise ValueError(f"run config is corrupt or truncated: {cfg_path} ({e})") from e
+        saved = read_json_key(cfg_path, "config", "run config")
     # a resumed run continues in the env it started in (its full recorded config, not today's defaults)
     env_kwargs = saved["env"] if saved is not None else rc.env_kwargs
     env = env_fn() if env_fn is not None else make_env(rc.env, env_kwargs, rc.input_kind)

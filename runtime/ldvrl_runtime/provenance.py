@@ -83,6 +83,15 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
     return p
 
 
+def read_json_key(path: str | os.PathLike[str], key: str, what: str) -> Any:
+    """``json.load(path)[key]``, or a ValueError naming ``what`` and the file when it is corrupt/truncated."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))[key]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{what} is corrupt or truncated: {p} ({e})") from e
+
+
 def _json_default(o: Any) -> Any:
     try:
         import numpy as np
