@@ -13,8 +13,9 @@ from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
 from ldvrl_bench.cli.train import train
 from ldvrl_bench.cli.weights import weights_app
+from ldvrl_runtime.cli_errors import OneLineErrorsGroup
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(cls=OneLineErrorsGroup, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="ldvrl-bench: UAV dynamic object tracking with lightweight deep vision RL.")
 app.add_typer(env_app, name="env")
 app.add_typer(bench_app, name="bench")

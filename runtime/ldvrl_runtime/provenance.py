@@ -1,4 +1,7 @@
-"""Machine, versions and the one result-file format (JSON with machine, versions, seed, config)."""
+"""Machine, versions and the one result-file format (JSON with machine, versions, seed, config).
+
+``write_json_atomic`` is re-exported from :mod:`ldvrl_runtime.fileio` (THE atomic writes).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +12,10 @@ import platform
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from ldvrl_runtime.fileio import write_json_atomic
+
+__all__ = ["cpu_model", "machine_info", "read_json_key", "result_record", "versions", "write_json_atomic"]
 
 _LIBS = ("numpy", "opencv-python-headless", "onnxruntime", "onnx", "torch", "pybullet", "gymnasium",
          "ldvrl-bench")
@@ -69,20 +76,6 @@ def result_record(kind: str, results: Any, *, config: dict[str, Any] | None = No
     }
 
 
-def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write JSON to ``path`` atomically (temp file + rename), creating parent folders."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=2, default=_json_default)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, p)
-    return p
-
-
 def read_json_key(path: str | os.PathLike[str], key: str, what: str) -> Any:
     """``json.load(path)[key]``, or a ValueError naming ``what`` and the file when it is corrupt/truncated."""
     p = Path(path)
@@ -90,18 +83,3 @@ def read_json_key(path: str | os.PathLike[str], key: str, what: str) -> Any:
         return json.loads(p.read_text(encoding="utf-8"))[key]
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"{what} is corrupt or truncated: {p} ({e})") from e
-
-
-def _json_default(o: Any) -> Any:
-    try:
-        import numpy as np
-
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,99 @@
+"""THE error style of both command lines (``ldvrl-bench`` and ``ldvrl-run``).
+
+A user error is one line on stderr, ``error: <what was wrong, and what would be valid>``, never a
+traceback:
+
+* exit code 2, usage errors: a bad option value or file the user named. Raised as
+  :class:`UsageError` or as any ``ValueError`` (the project's configs, parsers and loaders raise
+  ValueError naming the bad value), or by the option parser itself (unknown option, ``min=``...).
+* exit code 1, failures: the work itself failed (:class:`CommandFailure`, ``OSError`` such as a full
+  disk or a permission error, ``RuntimeError``).
+* 130: interrupted (Ctrl-C). A programming error (anything else) still shows its traceback: that is a
+  bug to report, not a user error.
+
+Commands raise; the root Typer app is built with ``cls=OneLineErrorsGroup`` (or a single command
+with ``cls=OneLineErrorsCommand``) and turns the exception into the line and the exit code. Because
+this lives in the group's ``main``, ``typer.testing.CliRunner`` sees exactly what a user sees.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import typer
+from typer.core import TyperCommand, TyperGroup
+
+__all__ = ["CommandFailure", "OneLineErrorsCommand", "OneLineErrorsGroup", "UsageError", "exit_code_for"]
+
+USAGE_EXIT = 2
+FAILURE_EXIT = 1
+INTERRUPT_EXIT = 130
+
+
+class UsageError(ValueError):
+    """The user asked for something invalid (exit code 2)."""
+
+
+class CommandFailure(RuntimeError):
+    """The command was valid but could not do its work (exit code 1)."""
+
+
+def exit_code_for(exc: BaseException) -> int | None:
+    """The exit code for a user-facing exception; None for a programming error (re-raised)."""
+    if isinstance(exc, (UsageError, ValueError)):
+        return USAGE_EXIT
+    if isinstance(exc, (CommandFailure, OSError, RuntimeError)):
+        return FAILURE_EXIT
+    return None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+class _OneLineErrors:
+    """Mixin: run the click command non-standalone and print errors as one line."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        from typer import _click
+
+        try:
+            rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,  # type: ignore[misc]
+                              standalone_mode=False, **extra)
+        except _click.exceptions.NoArgsIsHelpError:  # a bare group: its help is already shown
+            sys.exit(USAGE_EXIT)
+        except _click.exceptions.UsageError as e:
+            hint = ""
+            if e.ctx is not None:
+                hint = f" (see '{e.ctx.command_path} --help')"
+            typer.echo(f"error: {_one_line(e.format_message())}{hint}", err=True)
+            sys.exit(USAGE_EXIT)
+        except _click.exceptions.ClickException as e:
+            typer.echo(f"error: {_one_line(e.format_message())}", err=True)
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            sys.exit(INTERRUPT_EXIT)
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            sys.exit(INTERRUPT_EXIT)
+        except Exception as e:
+            code = exit_code_for(e)
+            if code is None:
+                raise
+            typer.echo(f"error: {_one_line(str(e)) or type(e).__name__}", err=True)
+            sys.exit(code)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+class OneLineErrorsGroup(_OneLineErrors, TyperGroup):
+    """Root group class for a multi-command Typer app (``typer.Typer(cls=OneLineErrorsGroup)``)."""
+
+
+class OneLineErrorsCommand(_OneLineErrors, TyperCommand):
+    """Command class for a single-command Typer app (``app.command(cls=OneLineErrorsCommand)``)."""
