@@ -57,12 +57,13 @@ class _OneLineErrors:
     """Mixin: run the click command non-standalone and print errors as one line."""
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
-             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+             complete_var: str | None = None, standalone_mode: bool = True, windows_expand_args: bool = True,
+             **extra: Any) -> Any:
         from typer import _click
 
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,  # type: ignore[misc]
-                              standalone_mode=False, **extra)
+                              standalone_mode=False, windows_expand_args=windows_expand_args, **extra)
         except _click.exceptions.NoArgsIsHelpError:  # a bare group: its help is already shown
             sys.exit(USAGE_EXIT)
         except _click.exceptions.UsageError as e:
