@@ -19,32 +19,12 @@ from typing import Any
 import numpy as np
 
 from ldvrl_bench.agents.training import RunConfig, eval_env_seed, load_model, make_env
+from ldvrl_runtime.stats import bootstrap_ci
 
 POLICIES = ("random", "servo")
 METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
 _METRIC_FIELDS = {"success_rate": "success", "mean_length": "length", "mean_return": "return",
                   "collision_rate": "collision", "lost_rate": "lost"}
-
-
-def bootstrap_ci(values: Sequence[float] | np.ndarray, *, n_boot: int = 10_000, confidence: float = 0.95,
-                 seed: int = 0) -> tuple[float, float]:
-    """Percentile-bootstrap confidence interval of the mean of ``values``.
-
-    Raises:
-        ValueError: if ``values`` is empty, ``n_boot`` < 1 or ``confidence`` is not in (0, 1).
-    """
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
-        raise ValueError("bootstrap_ci needs at least one value")
-    if n_boot < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
 
 
 def run_episodes(policy: Callable[[dict[str, np.ndarray]], int], env: Any, env_seeds: Sequence[int],
