@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 from typer.core import TyperCommand, TyperGroup
+
+if TYPE_CHECKING:
+    from typer._click.exceptions import UsageError as ClickUsageError
 
 __all__ = ["CommandFailure", "OneLineErrorsCommand", "OneLineErrorsGroup", "UsageError", "exit_code_for"]
 
@@ -53,6 +56,24 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+def _parser_message(e: ClickUsageError) -> str:
+    """A parser error's message, naming the value the user gave.
+
+    Typer checks option values (``min=``, ``max=``, types) with pydantic, whose messages ("Input should be
+    greater than or equal to 1") leave out the value itself; it is on the ValidationError behind it.
+    """
+    msg = _one_line(e.format_message()).replace(": Value error, ", ": ")
+    errors = getattr(e.__cause__, "errors", None)
+    if callable(errors):
+        try:
+            given = errors()[0].get("input")
+        except (IndexError, AttributeError, TypeError):  # pragma: no cover - another validator's shape
+            given = None
+        if isinstance(given, str) and repr(given) not in msg:
+            msg += f", got {given!r}"
+    return msg
+
+
 class _OneLineErrors:
     """Mixin: run the click command non-standalone and print errors as one line."""
 
@@ -70,7 +91,7 @@ class _OneLineErrors:
             hint = ""
             if e.ctx is not None:
                 hint = f" (see '{e.ctx.command_path} --help')"
-            typer.echo(f"error: {_one_line(e.format_message())}{hint}", err=True)
+            typer.echo(f"error: {_parser_message(e)}{hint}", err=True)
             sys.exit(USAGE_EXIT)
         except _click.exceptions.ClickException as e:
             typer.echo(f"error: {_one_line(e.format_message())}", err=True)
