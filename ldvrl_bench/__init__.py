@@ -1,12 +1,18 @@
 """ldvrl-bench: the paper's UAV tracking world, agents, experiments and benchmarks.
 
-Importing this package registers the Gymnasium id ``ldvrl/UAVTracking-v0`` (when gymnasium is
-installed, i.e. with the ``[sim]`` extra).
+Importing this package registers the Gymnasium ids ``ldvrl/UAVTracking-v0`` (the PyBullet tracking
+env) and ``ldvrl/ToyTracking-v0`` (the tiny task of ``ldvrl_bench.agents.toy_env`` with the same
+observation/action contract, for fast learning tests), when gymnasium is installed (the ``[sim]`` extra).
+Training and evaluation build both through ``gymnasium.make``.
 """
 
 __version__ = "0.1.0"
 
 ENV_ID = "ldvrl/UAVTracking-v0"
+TOY_ENV_ID = "ldvrl/ToyTracking-v0"
+#: Gymnasium id -> entry point of every env this package registers.
+ENV_ENTRY_POINTS = {ENV_ID: "ldvrl_bench.sim.env:TrackingEnv",
+                    TOY_ENV_ID: "ldvrl_bench.agents.toy_env:ToyTrackingEnv"}
 
 
 def _register() -> None:
@@ -14,9 +20,10 @@ def _register() -> None:
         import gymnasium
     except ImportError:  # the runtime-only install has no simulator
         return
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="ldvrl_bench.sim.env:TrackingEnv",
-                           max_episode_steps=None, disable_env_checker=True)
+    for env_id, entry_point in ENV_ENTRY_POINTS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=None,
+                               disable_env_checker=True)
 
 
 _register()

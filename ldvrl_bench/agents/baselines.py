@@ -10,6 +10,9 @@ import numpy as np
 from ldvrl_runtime.actions import N_ACTIONS, Action
 from ldvrl_runtime.frames import FRAME_HEIGHT, FRAME_WIDTH
 
+#: The baselines :func:`make_policy` builds.
+BASELINES = ("random", "servo")
+
 
 class RandomPolicy:
     """Uniformly random actions from a seeded generator.
@@ -112,10 +115,23 @@ class ServoPolicy:
         return bool(np.min(win) < self.gains.obstacle_depth_m)
 
 
-def make_policy(name: str, seed: int | None = 0) -> RandomPolicy | ServoPolicy:
-    """A baseline by name: "random" or "servo"."""
+def make_policy(name: str, seed: int | None = 0, env: Any = None) -> RandomPolicy | ServoPolicy:
+    """THE baseline factory: "random" or "servo" by name.
+
+    Args:
+        name: "random" or "servo".
+        seed: the random policy's action-stream seed.
+        env: the env it will fly (the servo reads the frame size from its observation space; default
+            128x72). Both the tracking env and the toy task (same observation contract) work.
+    """
     if name == "random":
-        return RandomPolicy(seed)
+        n = getattr(getattr(env, "action_space", None), "n", N_ACTIONS)
+        return RandomPolicy(seed, n_actions=int(n))
     if name == "servo":
-        return ServoPolicy()
-    raise ValueError(f"unknown baseline policy {name!r}: choose 'random' or 'servo'")
+        if env is None:
+            return ServoPolicy()
+        spaces = env.observation_space.spaces
+        key = "depth_frames" if "depth_frames" in spaces else "rgb_frames"
+        _, h, w = spaces[key].shape[:3]
+        return ServoPolicy(width=int(w), height=int(h))
+    raise ValueError(f"unknown baseline policy {name!r}: choose one of {BASELINES}")

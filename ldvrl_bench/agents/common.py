@@ -1,19 +1,22 @@
-"""Pieces shared by the DQN and DDPG agents: torch set-up, batch conversion, seeding, config checks."""
+"""Pieces shared by the DQN and DDPG agents: the off-policy config base, torch set-up, batch conversion, seeding."""
 
 from __future__ import annotations
 
 import math
 import random
-from dataclasses import asdict, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
+from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import Batch
+from ldvrl_runtime.configs import config_from_dict, config_to_dict
 
 PRECISIONS = ("fp32", "bf16")
+ConfigT = TypeVar("ConfigT", bound="OffPolicyConfig")
 
 
 def seed_everything(seed: int) -> None:
@@ -35,14 +38,25 @@ def set_torch_threads(n: int) -> None:
 
 
 def rng_state() -> dict[str, Any]:
-    """Python, numpy-global and torch RNG states (for checkpoints)."""
-    return {"python": random.getstate(), "numpy": np.random.get_state(),  # noqa: NPY002
+    """Python, numpy-global and torch RNG states as plain data and tensors (checkpoints load them with
+    ``torch.load(weights_only=True)``: no numpy arrays, no arbitrary objects)."""
+    version, internal, gauss = random.getstate()
+    np_state = np.random.get_state(legacy=False)  # noqa: NPY002
+    if not isinstance(np_state, dict):  # pragma: no cover - numpy always gives a dict with legacy=False
+        raise TypeError("numpy RNG state is not a dict")
+    return {"python": {"version": version, "internal": list(internal), "gauss_next": gauss},
+            "numpy": {**np_state, "state": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+                                            "pos": int(np_state["state"]["pos"])}},
             "torch": torch.get_rng_state()}
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
+    py = state["python"]
+    random.setstate((py["version"], tuple(py["internal"]), py["gauss_next"]))
+    np_state = dict(state["numpy"])
+    np_state["state"] = {"key": np.asarray(state["numpy"]["state"]["key"], dtype=np.uint32),
+                         "pos": int(state["numpy"]["state"]["pos"])}
+    np.random.set_state(np_state)  # noqa: NPY002
     torch.set_rng_state(state["torch"])
 
 
@@ -92,55 +106,95 @@ def hard_update(target: nn.Module, online: nn.Module) -> None:
     target.load_state_dict(online.state_dict())
 
 
-def validate_config(cfg: Any, name: str) -> None:
-    """Checks shared by the agent configs; raises ValueError naming the field."""
+@dataclass(frozen=True)
+class OffPolicyConfig:
+    """What the DQN and DDPG configs share: the replay, the update schedule, terminal handling, the networks
+    and the update's numerics, with one validation (CleanRL style: each field documented under it).
 
-    def bad(field_name: str, why: str) -> ValueError:
-        return ValueError(f"{name}.{field_name} {why}, got {getattr(cfg, field_name)!r}")
-
-    for f in fields(cfg):
-        v = getattr(cfg, f.name)
-        if isinstance(v, float) and not math.isfinite(v):
-            raise bad(f.name, "must be finite")
-    for f_name in ("buffer_size", "batch_size", "train_frequency", "gradient_steps"):
-        v = getattr(cfg, f_name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise bad(f_name, "must be an integer >= 1")
-    if not isinstance(cfg.learning_starts, int) or cfg.learning_starts < 0:
-        raise bad("learning_starts", "must be an integer >= 0")
-    if not 0.0 <= cfg.gamma <= 1.0:
-        raise bad("gamma", "must be in [0, 1]")
-    if cfg.precision not in PRECISIONS:
-        raise bad("precision", f"must be one of {PRECISIONS}")
-    if cfg.max_grad_norm is not None and not cfg.max_grad_norm > 0:
-        raise bad("max_grad_norm", "must be > 0 or None")
-
-
-class PresetConfig:
-    """What the algorithms' config dataclasses share: presets by name and a dict round trip.
-
-    Subclasses are frozen dataclasses with a ``network`` field and ``paper`` / ``tuned`` classmethods,
-    and set ``ALGO`` (for messages) and ``PRESETS``.
+    Subclasses are frozen dataclasses that add their algorithm's fields, set ``ALGO`` (for messages) and
+    ``PRESETS``, define ``paper`` / ``tuned`` classmethods and extend ``__post_init__`` (calling this one).
     """
 
     ALGO: ClassVar[str] = "agent"
     PRESETS: ClassVar[tuple[str, ...]] = ("paper", "tuned")
 
+    preset: str = "paper"
+    """name of the preset these values started from ("paper" or "tuned"; informational)"""
+    buffer_size: int = 10_000
+    """replay capacity in transitions (paper 4.8: 10,000)"""
+    learning_starts: int = 1_000
+    """random-action warm-up steps before training starts (paper 4.8: 1,000; not counted as episodes)"""
+    batch_size: int = 64
+    """transitions per update (paper 4.8: 64)"""
+    adam_eps: float = 1e-8
+    """Adam epsilon (not in the paper; torch default)"""
+    gamma: float = 0.99
+    """discount factor (not in the paper; 0.99)"""
+    train_frequency: int = 1
+    """env steps between update rounds (1 = one round per step, Algorithms 1 and 2)"""
+    gradient_steps: int = 1
+    """updates per round (Algorithm 2's num_updates)"""
+    max_grad_norm: float | None = None
+    """clip the gradient's global norm (of each network) to this; None = no clipping (paper)"""
+    timeout_is_terminal: bool = False
+    """treat a time-limit truncation as terminal (False: bootstrap through it)"""
+    success_is_terminal: bool = True
+    """stop bootstrapping at a success (the env's 50-step cut-off); False treats it like a time limit
+    (the tracking task itself goes on; the streak count is not observed)"""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    """encoder and head sizes (DDPG: actor and critic use the same architecture)"""
+    precision: str = "fp32"
+    """update precision, "fp32" or "bf16" (bf16 autocast of the encoders in the update; heads, weights, Adam fp32)"""
+    channels_last: bool = True
+    """channels_last memory format for conv layers (same math, faster on CPU)"""
+
+    def __post_init__(self) -> None:
+        """Checks shared by the agent configs; raises ValueError naming the field."""
+        name = type(self).__name__
+
+        def bad(field_name: str, why: str) -> ValueError:
+            return ValueError(f"{name}.{field_name} {why}, got {getattr(self, field_name)!r}")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise bad(f.name, "must be finite")
+        if self.preset not in self.PRESETS:
+            raise bad("preset", f"must be one of {self.PRESETS}")
+        for f_name in ("buffer_size", "batch_size", "train_frequency", "gradient_steps"):
+            v = getattr(self, f_name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise bad(f_name, "must be an integer >= 1")
+        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+            raise bad("learning_starts", "must be an integer >= 0")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise bad("gamma", "must be in [0, 1]")
+        if self.precision not in PRECISIONS:
+            raise bad("precision", f"must be one of {PRECISIONS}")
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise bad("max_grad_norm", "must be > 0 or None")
+        if not isinstance(self.network, NetworkConfig):
+            raise ValueError(f"{name}.network must be a NetworkConfig, got {type(self.network).__name__}")
+
+    def check_positive(self, *names: str) -> None:
+        """ValueError naming the first of ``names`` that is not > 0 (learning rates)."""
+        for n in names:
+            if not getattr(self, n) > 0:
+                raise ValueError(f"{type(self).__name__}.{n} must be > 0, got {getattr(self, n)!r}")
+
     @classmethod
-    def preset_named(cls, name: str, **overrides: Any) -> Any:
+    def preset_named(cls: type[ConfigT], name: str, **overrides: Any) -> ConfigT:
         """The ``paper`` or ``tuned`` preset with ``overrides`` applied."""
         if name not in cls.PRESETS:
             raise ValueError(f"{cls.ALGO} preset must be one of {cls.PRESETS}, got {name!r}")
-        return getattr(cls, name)(**overrides)
+        made: ConfigT = getattr(cls, name)(**overrides)
+        return made
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)  # type: ignore[call-overload]
+        return config_to_dict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Any:
-        from ldvrl_bench.agents.networks import NetworkConfig
-
-        d = dict(d)
-        d["network"] = NetworkConfig.from_dict(d["network"])
-        return cls(**d)
-
+    def from_dict(cls: type[ConfigT], d: dict[str, Any]) -> ConfigT:
+        """THE config rule (:func:`ldvrl_runtime.configs.config_from_dict`): unknown keys refused by name,
+        missing ones get their defaults."""
+        return config_from_dict(cls, d)

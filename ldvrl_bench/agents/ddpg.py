@@ -15,7 +15,7 @@ coefficient of the target (rho = 1 - tau), i.e. tau = 0.01; ``tau=0.99`` gives t
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,17 +23,17 @@ import torch
 import torch.nn.functional as F
 
 from ldvrl_bench.agents.common import (
-    PresetConfig,
+    OffPolicyConfig,
     autocast,
     batch_to_tensors,
     make_adam,
     prepare_module,
     soft_update,
-    to_tensor_frames,
-    validate_config,
 )
-from ldvrl_bench.agents.networks import Critic, DeterministicActor, NetworkConfig, obs_to_arrays
+from ldvrl_bench.agents.episodes import ObservationPolicy
+from ldvrl_bench.agents.networks import Critic, DeterministicActor, NetworkConfig
 from ldvrl_bench.agents.replay import Batch
+from ldvrl_bench.agents.torch_policy import TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
 from ldvrl_runtime.frames import FrameSpec
 
@@ -41,68 +41,31 @@ DDPG_PRESETS = ("paper", "tuned")
 
 
 @dataclass(frozen=True)
-class DDPGConfig(PresetConfig):
-    """DDPG hyperparameters (CleanRL style). Paper values unless noted.
-
-    Attributes:
-        preset: name of the preset these values started from ("paper" or "tuned"; informational).
-        buffer_size: replay capacity in transitions (paper 4.8: 10,000).
-        learning_starts: random-action warm-up steps before training (paper 4.8: 1,000).
-        batch_size: transitions per update (paper 4.8: 64).
-        actor_lr: actor Adam step size (paper 4.8: 0.005 for "the training optimizer").
-        critic_lr: critic Adam step size (paper 4.8: 0.005).
-        adam_eps: Adam epsilon (torch default).
-        gamma: discount factor (not in the paper; 0.99).
-        tau: soft-update rate, theta' <- tau*theta + (1-tau)*theta' (0.01 = our reading of the paper's
-            "0.99"; 0.99 = the literal reading).
-        exploration_noise: std of the Gaussian noise added to the actor's scores (not in the paper).
-        train_frequency: env steps between update rounds (1 = one round per step).
-        gradient_steps: updates per round (Algorithm 2's num_updates).
-        max_grad_norm: clip each network's gradient norm (None = no clipping, paper).
-        timeout_is_terminal: treat a time-limit truncation as terminal (False: bootstrap through it).
-        success_is_terminal: stop bootstrapping at a success (the env's 50-step cut-off); False treats
-            it like a time limit (the tracking task itself goes on; the streak count is not observed).
-        network: encoder and head sizes (actor and critic use the same architecture).
-        precision: "fp32" or "bf16" (bf16 autocast of the encoders in the update; heads, weights, Adam fp32).
-        channels_last: channels_last memory format for conv layers.
-    """
+class DDPGConfig(OffPolicyConfig):
+    """DDPG hyperparameters: the shared off-policy fields (:class:`OffPolicyConfig`) plus these.
+    Paper values unless noted."""
 
     ALGO: ClassVar[str] = "DDPG"
     PRESETS: ClassVar[tuple[str, ...]] = DDPG_PRESETS
 
-
-    preset: str = "paper"
-    buffer_size: int = 10_000
-    learning_starts: int = 1_000
-    batch_size: int = 64
     actor_lr: float = 5e-3
+    """actor Adam step size (paper 4.8: 0.005 for "the training optimizer")"""
     critic_lr: float = 5e-3
-    adam_eps: float = 1e-8
-    gamma: float = 0.99
+    """critic Adam step size (paper 4.8: 0.005)"""
     tau: float = 0.01
+    """soft-update rate, theta' <- tau*theta + (1-tau)*theta' (0.01 = our reading of the paper's "0.99";
+    0.99 = the literal reading)"""
     exploration_noise: float = 0.2
-    train_frequency: int = 1
-    gradient_steps: int = 1
-    max_grad_norm: float | None = None
-    timeout_is_terminal: bool = False
-    success_is_terminal: bool = True
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    precision: str = "fp32"
-    channels_last: bool = True
+    """std of the Gaussian noise added to the actor's scores (not in the paper); episodes.csv column
+    ``noise_std``"""
 
     def __post_init__(self) -> None:
-        validate_config(self, "DDPGConfig")
-        if self.preset not in DDPG_PRESETS:
-            raise ValueError(f"DDPGConfig.preset must be one of {DDPG_PRESETS}, got {self.preset!r}")
-        for name in ("actor_lr", "critic_lr"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"DDPGConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        super().__post_init__()
+        self.check_positive("actor_lr", "critic_lr")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"DDPGConfig.tau must be in (0, 1], got {self.tau!r}")
         if not self.exploration_noise >= 0:
             raise ValueError(f"DDPGConfig.exploration_noise must be >= 0, got {self.exploration_noise!r}")
-        if not isinstance(self.network, NetworkConfig):
-            raise ValueError(f"DDPGConfig.network must be a NetworkConfig, got {type(self.network).__name__}")
 
     @classmethod
     def paper(cls, **overrides: Any) -> DDPGConfig:
@@ -135,13 +98,17 @@ class DDPGAgent:
         fused_adam: use the fused Adam kernel (same math; False only for speed comparisons).
     """
 
-    algo = "ddpg"
+    algo: ClassVar[str] = "ddpg"
+    #: what :meth:`exploration` returns (the episodes.csv column; not an epsilon)
+    exploration_name: ClassVar[str] = "noise_std"
 
     def __init__(self, config: DDPGConfig, spec: FrameSpec, n_actions: int = N_ACTIONS,
                  fused_adam: bool = True) -> None:
         self.config = config
         self.spec = spec
         self.n_actions = n_actions
+        #: shape of a stored action (the noisy score vector)
+        self.action_shape: tuple[int, ...] = (n_actions,)
         self.actor = prepare_module(DeterministicActor(spec, config.network, n_actions), config.channels_last)
         self.critic = prepare_module(Critic(spec, config.network, n_actions), config.channels_last)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
@@ -152,21 +119,31 @@ class DDPGAgent:
 
     # --------------------------------------------------------------------------------------- acting
 
-    @torch.no_grad()
+    def as_policy(self) -> TorchPolicy:
+        """The actor behind the runtime ``Policy`` interface: its scores stand in for Q-values (argmax acts)."""
+        return TorchPolicy(self.actor, self.n_actions, self.config.channels_last)
+
     def scores(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The actor's 8 scores for one observation (fp32 forward)."""
-        frames, bbox = obs_to_arrays(obs, self.spec)
-        f = to_tensor_frames(frames[None], self.config.channels_last)
-        return self.actor(f, torch.from_numpy(bbox[None]))[0].numpy()
+        return self.policy().q_values_of(obs)
 
     def greedy_action(self, obs: dict[str, np.ndarray]) -> int:
         """argmax of the actor's scores (no noise)."""
-        return int(np.argmax(self.scores(obs)))
+        return self.policy()(obs)
+
+    def policy(self) -> ObservationPolicy:
+        """The greedy policy on environment observations (for evaluation): ``policy(obs) -> int``."""
+        return ObservationPolicy(self.as_policy(), self.spec)
+
+    def exploration(self, episode: int, total_episodes: int) -> float:
+        """The exploration noise std (constant over episodes)."""
+        return self.config.exploration_noise
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator,
-            noise_std: float | None = None) -> tuple[int, np.ndarray]:
-        """Noisy action: scores + N(0, noise_std), clipped to [-1, 1]. Returns (argmax, stored scores)."""
-        std = self.config.exploration_noise if noise_std is None else noise_std
+            exploration: float | None = None) -> tuple[int, np.ndarray]:
+        """Noisy action: scores + N(0, exploration), clipped to [-1, 1] (``exploration`` = noise std, default
+        the config's). Returns (argmax, stored scores)."""
+        std = self.config.exploration_noise if exploration is None else exploration
         a = self.scores(obs) + rng.normal(0.0, std, size=self.n_actions).astype(np.float32)
         a = np.clip(a, -1.0, 1.0).astype(np.float32)
         return int(np.argmax(a)), a
@@ -175,9 +152,6 @@ class DDPGAgent:
         """Warm-up: uniform scores in [-1, 1]^8 (so the executed argmax is uniform)."""
         a = rng.uniform(-1.0, 1.0, size=self.n_actions).astype(np.float32)
         return int(np.argmax(a)), a
-
-    def policy(self) -> Any:
-        return self.greedy_action
 
     # ------------------------------------------------------------------------------------- learning
 

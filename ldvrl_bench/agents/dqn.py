@@ -16,7 +16,7 @@ Options that depart from the paper (all off in the paper preset): Double DQN tar
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -24,17 +24,17 @@ import torch
 import torch.nn.functional as F
 
 from ldvrl_bench.agents.common import (
-    PresetConfig,
+    OffPolicyConfig,
     autocast,
     batch_to_tensors,
     hard_update,
     make_adam,
     prepare_module,
-    to_tensor_frames,
-    validate_config,
 )
-from ldvrl_bench.agents.networks import NetworkConfig, QNetwork, obs_to_arrays
+from ldvrl_bench.agents.episodes import ObservationPolicy
+from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
 from ldvrl_bench.agents.replay import Batch
+from ldvrl_bench.agents.torch_policy import TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
 from ldvrl_runtime.frames import FrameSpec
 
@@ -43,68 +43,33 @@ DQN_PRESETS = ("paper", "tuned")
 
 
 @dataclass(frozen=True)
-class DQNConfig(PresetConfig):
-    """DQN hyperparameters (CleanRL style: one field, one line). Paper values unless noted.
-
-    Attributes:
-        preset: name of the preset these values started from ("paper" or "tuned"; informational).
-        buffer_size: replay capacity in transitions (paper 4.8: 10,000).
-        learning_starts: random-action warm-up steps before training starts (paper 4.8: 1,000).
-        batch_size: transitions per update (paper 4.8: 64).
-        learning_rate: Adam step size (paper 4.8: 0.005).
-        adam_eps: Adam epsilon (not in the paper; torch default).
-        gamma: discount factor (not in the paper; 0.99).
-        target_update_interval: M, copy Q -> Q' every M training env steps (paper: M not given).
-        train_frequency: env steps between update rounds (1 = one update per step, Algorithm 1).
-        gradient_steps: updates per round.
-        eps_start: epsilon at the first training episode.
-        eps_end: final epsilon.
-        exploration_fraction: fraction of the training episodes over which epsilon decays linearly.
-        double_dqn: Double DQN targets (departure from the paper).
-        loss: "mse" (paper) or "huber" (departure).
-        max_grad_norm: clip the gradient's global norm to this (None = no clipping, paper).
-        timeout_is_terminal: treat a time-limit truncation as terminal (False: bootstrap through it).
-        success_is_terminal: stop bootstrapping at a success (the env's 50-step cut-off); False treats
-            it like a time limit (the tracking task itself goes on; the streak count is not observed).
-        network: encoder and head sizes.
-        precision: "fp32" or "bf16" (bf16 autocast of the encoders in the update; heads, weights, Adam fp32).
-        channels_last: channels_last memory format for conv layers (same math, faster on CPU).
-    """
+class DQNConfig(OffPolicyConfig):
+    """DQN hyperparameters: the shared off-policy fields (:class:`OffPolicyConfig`) plus these.
+    Paper values unless noted."""
 
     ALGO: ClassVar[str] = "DQN"
     PRESETS: ClassVar[tuple[str, ...]] = DQN_PRESETS
 
-
-    preset: str = "paper"
-    buffer_size: int = 10_000
-    learning_starts: int = 1_000
-    batch_size: int = 64
     learning_rate: float = 5e-3
-    adam_eps: float = 1e-8
-    gamma: float = 0.99
+    """Adam step size (paper 4.8: 0.005)"""
     target_update_interval: int = 1_000
-    train_frequency: int = 1
-    gradient_steps: int = 1
+    """M: copy Q -> Q' every M training env steps (paper: M not given)"""
     eps_start: float = 1.0
+    """epsilon at the first training episode"""
     eps_end: float = 0.05
+    """final epsilon"""
     exploration_fraction: float = 0.5
+    """fraction of the training episodes over which epsilon decays linearly"""
     double_dqn: bool = False
+    """Double DQN targets (departure from the paper)"""
     loss: str = "mse"
-    max_grad_norm: float | None = None
-    timeout_is_terminal: bool = False
-    success_is_terminal: bool = True
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    precision: str = "fp32"
-    channels_last: bool = True
+    """TD loss: "mse" (paper) or "huber" (departure)"""
 
     def __post_init__(self) -> None:
-        validate_config(self, "DQNConfig")
-        if self.preset not in DQN_PRESETS:
-            raise ValueError(f"DQNConfig.preset must be one of {DQN_PRESETS}, got {self.preset!r}")
+        super().__post_init__()
         if self.loss not in LOSSES:
             raise ValueError(f"DQNConfig.loss must be one of {LOSSES}, got {self.loss!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"DQNConfig.learning_rate must be > 0, got {self.learning_rate!r}")
+        self.check_positive("learning_rate")
         if not isinstance(self.target_update_interval, int) or self.target_update_interval < 1:
             raise ValueError(f"DQNConfig.target_update_interval must be an integer >= 1, "
                              f"got {self.target_update_interval!r}")
@@ -114,8 +79,6 @@ class DQNConfig(PresetConfig):
         if not 0.0 < self.exploration_fraction <= 1.0:
             raise ValueError(f"DQNConfig.exploration_fraction must be in (0, 1], "
                              f"got {self.exploration_fraction!r}")
-        if not isinstance(self.network, NetworkConfig):
-            raise ValueError(f"DQNConfig.network must be a NetworkConfig, got {type(self.network).__name__}")
 
     @classmethod
     def paper(cls, **overrides: Any) -> DQNConfig:
@@ -174,7 +137,11 @@ class DQNAgent:
         fused_adam: use the fused Adam kernel (same math; False only for speed comparisons).
     """
 
-    algo = "dqn"
+    algo: ClassVar[str] = "dqn"
+    #: what :meth:`exploration` returns (the episodes.csv column)
+    exploration_name: ClassVar[str] = "epsilon"
+    #: shape of a stored action (an id)
+    action_shape: ClassVar[tuple[int, ...]] = ()
 
     def __init__(self, config: DQNConfig, spec: FrameSpec, n_actions: int = N_ACTIONS,
                  fused_adam: bool = True) -> None:
@@ -190,20 +157,29 @@ class DQNAgent:
 
     # --------------------------------------------------------------------------------------- acting
 
-    @torch.no_grad()
+    def as_policy(self) -> TorchPolicy:
+        """The online Q-network behind the runtime ``Policy`` interface (normalised arrays in)."""
+        return TorchPolicy(self.q, self.n_actions, self.config.channels_last)
+
     def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Q-values (n_actions,) of one environment observation (fp32 forward)."""
-        frames, bbox = obs_to_arrays(obs, self.spec)
-        f = to_tensor_frames(frames[None], self.config.channels_last)
-        return self.q(f, torch.from_numpy(bbox[None]))[0].numpy()
+        return self.policy().q_values_of(obs)
 
     def greedy_action(self, obs: dict[str, np.ndarray]) -> int:
         """argmax_a Q(obs, a)."""
-        return int(np.argmax(self.q_values(obs)))
+        return self.policy()(obs)
 
-    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator, epsilon: float) -> tuple[int, int]:
-        """Epsilon-greedy action. Returns (action for the env, action to store in the replay)."""
-        if rng.random() < epsilon:
+    def policy(self) -> ObservationPolicy:
+        """The greedy policy on environment observations (for evaluation): ``policy(obs) -> int``."""
+        return ObservationPolicy(self.as_policy(), self.spec)
+
+    def exploration(self, episode: int, total_episodes: int) -> float:
+        """Epsilon of training episode ``episode`` (0-based) of ``total_episodes``."""
+        return linear_epsilon(self.config, episode, total_episodes)
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator, exploration: float) -> tuple[int, int]:
+        """Epsilon-greedy action (``exploration`` = epsilon). Returns (action for the env, action to store)."""
+        if rng.random() < exploration:
             a = int(rng.integers(self.n_actions))
         else:
             a = self.greedy_action(obs)
@@ -213,10 +189,6 @@ class DQNAgent:
         """A uniformly random action (warm-up). Returns (env action, stored action)."""
         a = int(rng.integers(self.n_actions))
         return a, a
-
-    def policy(self) -> Any:
-        """A greedy policy callable ``policy(obs) -> int`` (for evaluation)."""
-        return self.greedy_action
 
     # ------------------------------------------------------------------------------------- learning
 

@@ -11,42 +11,46 @@ Metrics per episode: success (info["is_success"]), length, return, collision (ou
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-from ldvrl_bench.agents.training import RunConfig, eval_env_seed, load_model, make_env
-from ldvrl_runtime.stats import bootstrap_ci
+from ldvrl_bench.agents.baselines import BASELINES, make_policy
+from ldvrl_bench.agents.envs import make_env
+from ldvrl_bench.agents.episodes import EpisodePolicy, run_episode
+from ldvrl_bench.agents.model_io import load_model
+from ldvrl_bench.agents.training import RunConfig, eval_env_seed
 
-POLICIES = ("random", "servo")
+POLICIES = BASELINES
 METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
 _METRIC_FIELDS = {"success_rate": "success", "mean_length": "length", "mean_return": "return",
                   "collision_rate": "collision", "lost_rate": "lost"}
+#: An evaluation source: (name, builder of (env, policy)).
+Source = tuple[str, Callable[[], tuple[gym.Env[Any, Any], EpisodePolicy]]]
 
 
-def run_episodes(policy: Callable[[dict[str, np.ndarray]], int], env: Any, env_seeds: Sequence[int],
-                 reset: Callable[[], None] | None = None) -> list[dict[str, Any]]:
-    """Play one episode per env seed with ``policy``; returns one record per episode."""
-    records = []
-    for s in env_seeds:
-        if reset is not None:
-            reset()
-        obs, info = env.reset(seed=int(s))
-        ret, length = 0.0, 0
-        while True:
-            obs, r, term, trunc, info = env.step(policy(obs))
-            ret += float(r)
-            length += 1
-            if term or trunc:
-                break
-        outcome = str(info.get("outcome", "terminated" if term else "truncated"))
-        records.append({"env_seed": int(s), "length": length, "return": ret, "outcome": outcome,
-                        "success": bool(info.get("is_success", False)),
-                        "collision": outcome in ("collision", "out_of_bounds"), "lost": outcome == "lost"})
-    return records
+def bootstrap_ci(values: Sequence[float] | np.ndarray, *, n_boot: int = 10_000, confidence: float = 0.95,
+                 seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap confidence interval of the mean of ``values``.
+
+    Raises:
+        ValueError: if ``values`` is empty, ``n_boot`` < 1 or ``confidence`` is not in (0, 1).
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        raise ValueError("bootstrap_ci needs at least one value")
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return float(lo), float(hi)
 
 
 def summarize(records: Sequence[dict[str, Any]], *, n_boot: int = 10_000, seed: int = 0) -> dict[str, Any]:
@@ -69,36 +73,38 @@ def summarize(records: Sequence[dict[str, Any]], *, n_boot: int = 10_000, seed: 
     return out
 
 
-def baseline_policy(name: str, env_name: str, env: Any, seed: int) -> tuple[Callable[..., int], Callable[[], None]]:
-    """(policy, reset) of a baseline: "random" or "servo" (the lead's baselines for the UAV env)."""
-    if name not in POLICIES:
-        raise ValueError(f"policy must be one of {POLICIES}, got {name!r}")
-    if env_name == "toy":
-        from ldvrl_bench.agents.toy_env import toy_servo_action
+def model_file_of(run: str | Path) -> Path:
+    """The model file a ``--run`` names: a ``.pt`` file itself, or a run directory's ``model.pt``.
 
-        if name == "servo":
-            return (lambda obs: toy_servo_action(obs, env.width)), (lambda: None)
-        rng = np.random.default_rng(seed)
-        return (lambda obs: int(rng.integers(env.action_space.n))), (lambda: None)
-    from ldvrl_bench.agents.baselines import RandomPolicy, ServoPolicy
+    Raises:
+        ValueError: naming ``run`` when it is neither.
+    """
+    p = Path(run)
+    if p.suffix == ".pt":
+        if not p.is_file():
+            raise ValueError(f"model file {p} does not exist")
+        return p
+    if p.is_dir():
+        if not (p / "model.pt").is_file():
+            raise ValueError(f"run {p} has no trained model: {p / 'model.pt'} does not exist")
+        return p / "model.pt"
+    if p.exists():
+        raise ValueError(f"{p} is neither a run directory nor a .pt model file")
+    raise ValueError(f"run {p} does not exist: give a run directory (holding a model.pt) or a .pt model file")
 
-    cfg = env.config
-    pol = RandomPolicy(seed) if name == "random" else ServoPolicy(width=cfg.frame_width, height=cfg.frame_height)
-    return pol, pol.reset
 
-
-def _build_from_model(model: Path) -> tuple[Any, Callable[..., int], Callable[[], None]]:
+def model_source(model: Path) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
+    """The env a model file was trained in (its full recorded config) and its greedy policy."""
     agent, rec = load_model(model)
     rc = RunConfig.from_dict(rec["run_config"])
-    env_kwargs = rec.get("env_config") or rc.env_kwargs  # the full env config the run trained in
-    return make_env(rc.env, env_kwargs, rc.input_kind), agent.policy(), (lambda: None)
+    env_kwargs = rec.get("env_config") or rc.env_kwargs
+    return make_env(rc.env, env_kwargs, rc.input_kind), agent.policy()
 
 
-def _build_baseline(policy: str, env: str, env_kwargs: dict[str, Any], input_kind: str,
-                    seed: int) -> tuple[Any, Callable[..., int], Callable[[], None]]:
+def baseline_source(policy: str, env: str, env_kwargs: dict[str, Any], input_kind: str,
+                    seed: int) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
     e = make_env(env, env_kwargs, input_kind)
-    pol, reset = baseline_policy(policy, env, e, seed=seed)
-    return e, pol, reset
+    return e, make_policy(policy, seed=seed, env=e)
 
 
 def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, episodes: int = 20,
@@ -112,7 +118,7 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
         policy: "random" or "servo" to evaluate a baseline instead of runs.
         episodes: episodes per (run or baseline, evaluation seed).
         seeds: evaluation seeds; episode i of seed s uses env seed ``eval_env_seed(s, i)``.
-        env: env name for baselines ("uav" or "toy"; runs use their own).
+        env: env for baselines (an id or "uav" / "toy"; runs use their own).
         env_kwargs: env configuration for baselines (runs use their own).
         input_kind: observation kind for baselines.
         n_boot: bootstrap resamples.
@@ -126,22 +132,20 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     """
     if bool(runs) == bool(policy):
         raise ValueError("give either run directories or a baseline policy (random/servo), not both/neither")
+    if policy and policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if not seeds:
         raise ValueError("seeds must name at least one evaluation seed")
     env_seeds = [eval_env_seed(int(s), i) for s in seeds for i in range(episodes)]
-    Built = tuple[Any, Callable[..., int], Callable[[], None]]
-    sources: list[tuple[str, Callable[[], Built]]] = []
+    sources: list[Source] = []
     for run in runs:
-        # a run directory, or a shipped model file (weights/NAME.pt)
-        model = Path(run) if Path(run).suffix == ".pt" else Path(run) / "model.pt"
-        if not model.is_file():
-            raise ValueError(f"run {run} has no trained model: {model} does not exist")
-        sources.append((str(run), functools.partial(_build_from_model, model)))
+        model = model_file_of(run)
+        sources.append((str(run), lambda model=model: model_source(model)))  # type: ignore[misc]
     if policy:
-        sources.append((policy, functools.partial(_build_baseline, policy, env, env_kwargs or {}, input_kind,
-                                                  int(seeds[0]))))
+        first_seed = int(seeds[0])
+        sources.append((policy, lambda: baseline_source(policy, env, env_kwargs or {}, input_kind, first_seed)))
 
     all_records: list[dict[str, Any]] = []
     per_source = []
@@ -151,16 +155,18 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
 
         bar = tqdm(total=len(sources) * len(env_seeds), desc="evaluate", unit="ep", dynamic_ncols=True)
     for name, build in sources:
-        e, pol, reset = build()
+        e, pol = build()
         recs = []
-        for s in env_seeds:
-            recs += run_episodes(pol, e, [s], reset)
-            if bar is not None:
-                bar.update(1)
-        if hasattr(e, "close"):
+        try:
+            for s in env_seeds:
+                pol.reset()
+                rec = run_episode(e, pol, s)
+                rec.pop("ended")
+                recs.append({**rec, "source": name})
+                if bar is not None:
+                    bar.update(1)
+        finally:
             e.close()
-        for r in recs:
-            r["source"] = name
         per_source.append({"source": name, "summary": summarize(recs, n_boot=n_boot)})
         all_records += recs
     if bar is not None:

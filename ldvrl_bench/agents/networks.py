@@ -17,10 +17,10 @@ Heads on top of ``concat(state, bbox)``:
 * :class:`Critic` (DDPG/TD3/SAC): Q(s, a) for an 8-d action vector.
 * :class:`GaussianActor` (SAC): mean and log-std of an 8-d Gaussian (squashed by tanh).
 
-Inputs are the *normalised* tensors of :mod:`ldvrl_runtime.frames` (``normalize_depth`` /
-``normalize_rgb`` / ``normalize_bbox``): frames (B, n_frames * channels_per_frame, H, W) in [0, 1],
-frame-major channels, and boxes (B, 4). :func:`obs_to_arrays` turns an environment observation into
-exactly these arrays, and the replay buffer's batches go through the same functions.
+Inputs are the *normalised* tensors of :mod:`ldvrl_runtime.frames`: frames (B, n_frames *
+channels_per_frame, H, W) in [0, 1], frame-major channels, and boxes (B, 4).
+:func:`ldvrl_runtime.frames.obs_to_arrays` (THE preprocessing) turns an environment observation into
+exactly these arrays; the replay buffer's batches go through the same module.
 """
 
 from __future__ import annotations
@@ -30,12 +30,11 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
 from ldvrl_runtime.actions import N_ACTIONS
-from ldvrl_runtime.frames import FrameSpec, normalize_bbox, normalize_depth, normalize_rgb
+from ldvrl_runtime.frames import FrameSpec
 
 ENCODERS = ("stack", "lstm")
 BBOX_DIM = 4
@@ -92,46 +91,6 @@ class NetworkConfig:
     def from_dict(cls, d: dict[str, Any]) -> NetworkConfig:
         return cls(encoder=d["encoder"], conv_layers=tuple(tuple(x) for x in d["conv_layers"]),
                    fc_dims=tuple(d["fc_dims"]), head_hidden=tuple(d["head_hidden"]))
-
-
-# ------------------------------------------------------------------------------------------ preprocessing
-
-
-def obs_to_arrays(obs: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
-    """One environment observation -> (frames, bbox), the network's normalised inputs (no batch axis).
-
-    Args:
-        obs: a TrackingEnv observation: ``depth_frames`` float (n, H, W) metres for depth input,
-            ``rgb_frames`` uint8 (n, H, W, 3) for RGB input, and ``bounding_box`` (4,) pixels.
-        spec: the frame spec the network was built for.
-
-    Returns:
-        frames float32 (spec.channels, H, W) in [0, 1] and bbox float32 (4,) (visible in [0, 1], else -1).
-
-    Raises:
-        ValueError: if a needed key is missing or has the wrong shape/dtype.
-    """
-    key = "depth_frames" if spec.input_kind == "depth" else "rgb_frames"
-    if key not in obs:
-        raise ValueError(f"observation has no {key!r} (needed for input_kind={spec.input_kind!r}); "
-                         f"keys: {sorted(obs)}")
-    if "bounding_box" not in obs:
-        raise ValueError(f"observation has no 'bounding_box'; keys: {sorted(obs)}")
-    raw = np.asarray(obs[key])
-    want: tuple[int, ...] = (spec.n_frames, spec.height, spec.width)
-    if spec.input_kind == "depth":
-        if raw.shape != want or not np.issubdtype(raw.dtype, np.floating):
-            raise ValueError(f"depth_frames must be float {want}, got {raw.dtype} {raw.shape}")
-        frames = normalize_depth(raw, spec.max_depth_m)
-    else:
-        want = (*want, 3)
-        if raw.shape != want or raw.dtype != np.uint8:
-            raise ValueError(f"rgb_frames must be uint8 {want}, got {raw.dtype} {raw.shape}")
-        frames = normalize_rgb(raw)
-    box = np.asarray(obs["bounding_box"])
-    if box.shape != (BBOX_DIM,):
-        raise ValueError(f"bounding_box must have shape (4,), got {box.shape}")
-    return frames, normalize_bbox(box, spec.width, spec.height)
 
 
 def check_inputs(frames: torch.Tensor, bbox: torch.Tensor, spec: FrameSpec) -> None:

@@ -18,9 +18,13 @@ Layout:
 Memory for the paper's 10,000 transitions of 5x72x128 depth: 11,001 x 46,080 B = 507 MB of frames
 (naive float32 (s, s') storage: 3.7 GB).
 
-Batches come out as the network's normalised float32 inputs through :mod:`ldvrl_runtime.frames`
-(``dequantize_to_input`` / ``normalize_rgb`` / ``normalize_bbox``), the same functions the env-side
-preprocessing and the runtime use.
+Observations go in through :func:`ldvrl_runtime.frames.obs_to_codes` and batches come out through
+:func:`ldvrl_runtime.frames.codes_to_input` / ``normalize_bbox``: the same module as THE preprocessing
+(``obs_to_arrays``) that acting, export and serving use, equal to it within the uint8 bound.
+
+Checkpoints (:meth:`ReplayBuffer.save`) hold only the filled part of each array: a run that has
+stored 500 transitions writes ~23 MB, not the 507 MB of the whole preallocated ring. :meth:`load` reads
+the files straight into the preallocated arrays (no second copy), so resuming does not double memory.
 """
 
 from __future__ import annotations
@@ -33,15 +37,12 @@ from typing import Any
 
 import numpy as np
 
-from ldvrl_runtime.frames import (
-    FrameSpec,
-    dequantize_to_input,
-    normalize_bbox,
-    normalize_rgb,
-    quantize_depth,
-)
+from ldvrl_runtime.frames import FrameSpec, codes_to_input, normalize_bbox, obs_to_codes
 
-_ARRAYS = ("frames", "boxes", "s_slot", "actions", "rewards", "terminated")
+#: Arrays indexed by observation slot, and by transition-ring index.
+_OBS_ARRAYS = ("frames", "boxes")
+_TRANSITION_ARRAYS = ("s_slot", "actions", "rewards", "terminated")
+_ARRAYS = _OBS_ARRAYS + _TRANSITION_ARRAYS
 
 
 @dataclass
@@ -113,6 +114,7 @@ class ReplayBuffer:
         self._size = 0  # live transitions
         self._cur_slot = -1  # slot of the current (not yet terminal) observation; -1 = no open episode
         self.total_transitions = 0  # ever added
+        self._obs_written = 0  # observations ever written (slots and transitions are written in order from 0)
 
     # ------------------------------------------------------------------------------------ writing
 
@@ -124,30 +126,8 @@ class ReplayBuffer:
         """Bytes the buffer's arrays hold (allocated size)."""
         return int(sum(getattr(self, name).nbytes for name in _ARRAYS))
 
-    def _encode(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        spec = self.spec
-        if spec.input_kind == "depth":
-            if "depth_frames" not in obs:
-                raise ValueError(f"observation has no 'depth_frames'; keys: {sorted(obs)}")
-            d = np.asarray(obs["depth_frames"])
-            if d.shape != self.frame_shape or not np.issubdtype(d.dtype, np.floating):
-                raise ValueError(f"depth_frames must be float {self.frame_shape}, got {d.dtype} {d.shape}")
-            codes = quantize_depth(d, spec.max_depth_m)
-        else:
-            if "rgb_frames" not in obs:
-                raise ValueError(f"observation has no 'rgb_frames'; keys: {sorted(obs)}")
-            codes = np.asarray(obs["rgb_frames"])
-            if codes.shape != self.frame_shape or codes.dtype != np.uint8:
-                raise ValueError(f"rgb_frames must be uint8 {self.frame_shape}, got {codes.dtype} {codes.shape}")
-        if "bounding_box" not in obs:
-            raise ValueError(f"observation has no 'bounding_box'; keys: {sorted(obs)}")
-        box = np.asarray(obs["bounding_box"], dtype=np.float32)
-        if box.shape != (4,):
-            raise ValueError(f"bounding_box must have shape (4,), got {box.shape}")
-        return codes, box
-
     def _write_obs(self, obs: dict[str, np.ndarray]) -> int:
-        codes, box = self._encode(obs)
+        codes, box = obs_to_codes(obs, self.spec)
         slot = self._obs_head
         # Evict the (oldest) transitions whose s or s' lives in the slot about to be overwritten.
         while self._size > 0:
@@ -159,6 +139,7 @@ class ReplayBuffer:
         self.frames[slot] = codes
         self.boxes[slot] = box
         self._obs_head = (slot + 1) % self.obs_slots
+        self._obs_written += 1
         return slot
 
     def start_episode(self, obs: dict[str, np.ndarray]) -> None:
@@ -215,11 +196,6 @@ class ReplayBuffer:
         """Ring indices of the live transitions, oldest first."""
         return (self._tail + np.arange(self._size)) % self.capacity
 
-    def _frames_to_input(self, codes: np.ndarray) -> np.ndarray:
-        if self.spec.input_kind == "depth":
-            return dequantize_to_input(codes)
-        return normalize_rgb(codes)
-
     def get(self, indices: np.ndarray) -> Batch:
         """The transitions at the given ring indices (must be live), as a Batch."""
         idx = np.asarray(indices, dtype=np.int64)
@@ -227,12 +203,12 @@ class ReplayBuffer:
         n = (s + 1) % self.obs_slots
         w, h = self.spec.width, self.spec.height
         return Batch(
-            frames=self._frames_to_input(self.frames[s]),
+            frames=codes_to_input(self.frames[s], self.spec),
             bbox=normalize_bbox(self.boxes[s], w, h),
             actions=self.actions[idx].copy(),
             rewards=self.rewards[idx].copy(),
             terminated=self.terminated[idx].astype(np.float32),
-            next_frames=self._frames_to_input(self.frames[n]),
+            next_frames=codes_to_input(self.frames[n], self.spec),
             next_bbox=normalize_bbox(self.boxes[n], w, h),
             indices=idx,
         )
@@ -252,15 +228,22 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------------------ persistence
 
+    def _filled(self) -> dict[str, int]:
+        """Rows of each array that have ever been written (the rest is still the zeros of __init__)."""
+        n_obs = min(self._obs_written, self.obs_slots)
+        n_tr = min(self.total_transitions, self.capacity)
+        return {**{k: n_obs for k in _OBS_ARRAYS}, **{k: n_tr for k in _TRANSITION_ARRAYS}}
+
     def _meta(self) -> dict[str, Any]:
         return {
             "capacity": self.capacity, "obs_slots": self.obs_slots, "spec": self.spec.to_dict(),
             "action_shape": list(self.action_shape), "obs_head": self._obs_head, "tail": self._tail,
             "size": self._size, "cur_slot": self._cur_slot, "total_transitions": self.total_transitions,
+            "obs_written": self._obs_written,
         }
 
     def save(self, directory: str | os.PathLike[str]) -> dict[str, int]:
-        """Write the buffer to ``directory`` (one .npy per array + replay_meta.json).
+        """Write the filled part of the buffer to ``directory`` (one .npy per array + replay_meta.json).
 
         Returns:
             {file name: size in bytes} of the files written (for the checkpoint's manifest).
@@ -268,10 +251,10 @@ class ReplayBuffer:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         sizes: dict[str, int] = {}
-        for name in _ARRAYS:
+        for name, rows in self._filled().items():
             p = d / f"replay_{name}.npy"
-            with open(p, "wb") as fh:
-                np.save(fh, getattr(self, name), allow_pickle=False)
+            with open(p, "wb") as fh:  # a contiguous prefix view: written without a copy
+                np.save(fh, getattr(self, name)[:rows], allow_pickle=False)
             sizes[p.name] = p.stat().st_size
         meta = d / "replay_meta.json"
         meta.write_text(json.dumps(self._meta()), encoding="utf-8")
@@ -280,6 +263,10 @@ class ReplayBuffer:
 
     def load(self, directory: str | os.PathLike[str]) -> None:
         """Restore the buffer saved by :meth:`save` into this (identically configured) buffer.
+
+        Each file is read straight into the preallocated array (``readinto``, no temporary array), so
+        peak memory is the buffer's own. Files of the whole array (checkpoints written before only the
+        filled part was saved) load too.
 
         Raises:
             ValueError: naming the file, if a file is missing, truncated or does not match this buffer.
@@ -298,20 +285,40 @@ class ReplayBuffer:
                 raise ValueError(f"replay checkpoint {meta_p} has {key}={meta.get(key)!r}, "
                                  f"this buffer has {mine[key]!r}")
         for name in _ARRAYS:
-            p = d / f"replay_{name}.npy"
-            if not p.is_file():
-                raise ValueError(f"replay checkpoint file missing: {p}")
-            try:
-                arr = np.load(p, allow_pickle=False)
-            except (ValueError, EOFError, OSError) as e:
-                raise ValueError(f"replay checkpoint file is corrupt or truncated: {p} ({e})") from e
-            cur = getattr(self, name)
-            if arr.shape != cur.shape or arr.dtype != cur.dtype:
-                raise ValueError(f"replay checkpoint file {p} holds {arr.dtype} {arr.shape}, "
-                                 f"expected {cur.dtype} {cur.shape}")
-            setattr(self, name, arr)
+            _read_npy_into(d / f"replay_{name}.npy", getattr(self, name))
         self._obs_head = int(meta["obs_head"])
         self._tail = int(meta["tail"])
         self._size = int(meta["size"])
         self._cur_slot = int(meta["cur_slot"])
         self.total_transitions = int(meta["total_transitions"])
+        # older checkpoints (whole arrays, no count): every slot counts as written
+        self._obs_written = int(meta.get("obs_written", self.obs_slots))
+
+
+def _read_npy_into(path: Path, out: np.ndarray) -> int:
+    """Read the .npy file ``path`` into the leading rows of ``out``; returns the rows read.
+
+    Raises:
+        ValueError: naming the file if it is missing, not a .npy of ``out``'s dtype and row shape, longer
+            than ``out``, or truncated.
+    """
+    if not path.is_file():
+        raise ValueError(f"replay checkpoint file missing: {path}")
+    with open(path, "rb") as fh:
+        try:
+            version = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                np.lib.format.read_array_header_2_0
+            shape, fortran, dtype = read_header(fh)
+        except (ValueError, EOFError, OSError, SyntaxError) as e:
+            raise ValueError(f"replay checkpoint file is corrupt or truncated: {path} ({e})") from e
+        if fortran or dtype != out.dtype or tuple(shape[1:]) != out.shape[1:] or not shape or shape[0] > len(out):
+            raise ValueError(f"replay checkpoint file {path} holds {dtype} {tuple(shape)}, "
+                             f"expected {out.dtype} (<= {len(out)}, *{out.shape[1:]})")
+        rows = int(shape[0])
+        view = memoryview(out[:rows]).cast("B")
+        got = fh.readinto(view)
+        if got != view.nbytes:
+            raise ValueError(f"replay checkpoint file is corrupt or truncated: {path} "
+                             f"({got} of {view.nbytes} data bytes)")
+    return rows

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from dataclasses import replace
 from typing import Any
@@ -30,7 +29,7 @@ from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.frames import FrameSpec
-from ldvrl_runtime.provenance import result_record, write_json_atomic
+from ldvrl_runtime.provenance import result_record, rss_bytes, write_json_atomic
 from ldvrl_runtime.timing import time_callable
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -151,11 +150,6 @@ def run(compile_nets: bool = False, ddpg: bool = False, min_time_s: float = 3.0,
             "replay_bytes": replay.nbytes}
 
 
-def _rss_bytes() -> int:
-    with open("/proc/self/statm", encoding="ascii") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
 def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len: int = 50, seed: int = 0,
                  batch_size: int = 64, min_time_s: float = 1.0) -> dict[str, Any]:
     """Fill a replay with ``capacity`` transitions of full-size random observations; memory and sampling.
@@ -176,7 +170,7 @@ def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len:
                 for _ in range(16)]
     for i, o in enumerate(pool):
         o["bounding_box"] = np.array([10 + i, 20, 40 + i, 50], dtype=np.float32)
-    rss0 = _rss_bytes()
+    rss0 = rss_bytes()
     rb = ReplayBuffer(capacity, spec)
     t0 = time.perf_counter()
     i = 0
@@ -188,7 +182,7 @@ def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len:
             if len(rb) >= capacity:
                 break
     fill_s = time.perf_counter() - t0
-    rss1 = _rss_bytes()
+    rss1 = rss_bytes()
     sample = time_callable(lambda: rb.sample(batch_size, rng), warmup=3, min_runs=20, min_time_s=min_time_s)
     obs_floats = int(np.prod(rb.frame_shape))
     return {

@@ -17,6 +17,7 @@ learner whose bootstrapping works can tell actions apart.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -29,7 +30,25 @@ from ldvrl_runtime.actions import N_ACTIONS, Action
 _SHIFT = {Action.TURN_LEFT: 0.12, Action.TURN_RIGHT: -0.12, Action.MOVE_LEFT: 0.06, Action.MOVE_RIGHT: -0.06}
 
 
-class ToyTrackingEnv(gym.Env):
+@dataclass(frozen=True)
+class ToyConfig:
+    """The toy task's constructor arguments (``ToyTrackingEnv.config``; the run record stores them)."""
+
+    width: int
+    height: int
+    n_frames: int
+    max_depth_m: float
+    max_steps: int
+    success_steps: int
+    drift: float
+    reward_delay: int
+    lost_reward: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class ToyTrackingEnv(gym.Env[dict[str, np.ndarray], int]):
     """See module doc.
 
     Args:
@@ -65,6 +84,8 @@ class ToyTrackingEnv(gym.Env):
             raise ValueError(f"ToyTrackingEnv needs reward_delay >= 0 and lost_reward in [-1, 1], got "
                              f"{reward_delay}, {lost_reward}")
         self.reward_delay, self.lost_reward = int(reward_delay), float(lost_reward)
+        self.config = ToyConfig(self.width, self.height, self.n_frames, self.max_depth_m, self.max_steps,
+                                self.success_steps, self.drift, self.reward_delay, self.lost_reward)
         obs_spaces: dict[str, spaces.Space] = {
             "bounding_box": spaces.Box(-1.0, float(max(width, height)), shape=(4,), dtype=np.float32)}
         if obs_mode in ("depth", "depth+rgb"):
@@ -148,16 +169,3 @@ class ToyTrackingEnv(gym.Env):
             outcome = "truncated"
         info = {"is_success": outcome == "success", "outcome": outcome}
         return self._obs(), float(np.clip(reward, -1.0, 1.0)), terminated, truncated, info
-
-
-def toy_servo_action(obs: dict[str, np.ndarray], width: int) -> int:
-    """A box-centring servo for the toy task (for tests and as a reference return)."""
-    box = obs["bounding_box"]
-    if box[2] <= box[0]:
-        return int(Action.HOVER)
-    cx = 0.5 * (box[0] + box[2]) / width
-    if cx < 0.44:
-        return int(Action.TURN_LEFT)
-    if cx > 0.56:
-        return int(Action.TURN_RIGHT)
-    return int(Action.HOVER)

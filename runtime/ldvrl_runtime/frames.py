@@ -118,15 +118,70 @@ def dequantize_to_input(codes: np.ndarray) -> np.ndarray:
     return np.asarray(codes, dtype=np.float32) * np.float32(1.0 / 255.0)
 
 
-def check_depth_frames(frames: np.ndarray, spec: FrameSpec) -> np.ndarray:
-    """Validate a (n, H, W) or (B, n, H, W) depth stack against ``spec``; returns it as an array."""
-    x = np.asarray(frames)
-    want = (spec.n_frames, spec.height, spec.width)
-    if x.ndim not in (3, 4) or tuple(x.shape[-3:]) != want:
-        raise ValueError(f"depth_frames must have shape {want} or (B, *{want}), got {tuple(x.shape)}")
-    if not np.issubdtype(x.dtype, np.floating):
-        raise ValueError(f"depth_frames must be floating point metres, got dtype {x.dtype}")
-    return x
+#: The observation key holding the frames of each input kind (the env's observation dict).
+OBS_FRAMES_KEY = {"depth": "depth_frames", "rgb": "rgb_frames"}
+
+
+def _checked_observation(obs: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The raw frames and the pixel box of ``obs``, validated against ``spec`` (ValueError naming the key)."""
+    key = OBS_FRAMES_KEY[spec.input_kind]
+    if key not in obs:
+        raise ValueError(f"observation has no {key!r} (needed for input_kind={spec.input_kind!r}); "
+                         f"keys: {sorted(obs)}")
+    if "bounding_box" not in obs:
+        raise ValueError(f"observation has no 'bounding_box'; keys: {sorted(obs)}")
+    raw = np.asarray(obs[key])
+    want: tuple[int, ...] = (spec.n_frames, spec.height, spec.width)
+    if spec.input_kind == "depth":
+        if raw.shape != want or not np.issubdtype(raw.dtype, np.floating):
+            raise ValueError(f"depth_frames must be float {want}, got {raw.dtype} {raw.shape}")
+    else:
+        want = (*want, 3)
+        if raw.shape != want or raw.dtype != np.uint8:
+            raise ValueError(f"rgb_frames must be uint8 {want}, got {raw.dtype} {raw.shape}")
+    box = np.asarray(obs["bounding_box"], dtype=np.float32)
+    if box.shape != (4,):
+        raise ValueError(f"bounding_box must have shape (4,), got {box.shape}")
+    return raw, box
+
+
+def obs_to_arrays(obs: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
+    """THE preprocessing: one observation -> (frames, bbox), the policy's normalised input (no batch axis).
+
+    Training (acting), export checks and serving all call this; the replay stores
+    :func:`obs_to_codes` and decodes with :func:`codes_to_input`, which agree with it within the
+    uint8 bound (depth: ``1/510`` of the normalised range; RGB: exact).
+
+    Args:
+        obs: an observation dict: ``depth_frames`` float (n, H, W) metres for depth input,
+            ``rgb_frames`` uint8 (n, H, W, 3) for RGB input, and ``bounding_box`` (4,) pixels.
+        spec: the frame spec the policy was built for.
+
+    Returns:
+        frames float32 (spec.channels, H, W) in [0, 1] and bbox float32 (4,) (visible in [0, 1], else -1).
+
+    Raises:
+        ValueError: if a needed key is missing or has the wrong shape/dtype.
+    """
+    raw, box = _checked_observation(obs, spec)
+    frames = normalize_depth(raw, spec.max_depth_m) if spec.input_kind == "depth" else normalize_rgb(raw)
+    return frames, normalize_bbox(box, spec.width, spec.height)
+
+
+def obs_to_codes(obs: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
+    """One observation -> its compact stored form: (uint8 frames, float32 pixel box).
+
+    Depth becomes :func:`quantize_depth` codes (n, H, W); RGB stays its uint8 pixels (n, H, W, 3).
+    :func:`codes_to_input` turns the frames back into the network input.
+    """
+    raw, box = _checked_observation(obs, spec)
+    codes = quantize_depth(raw, spec.max_depth_m) if spec.input_kind == "depth" else np.array(raw, dtype=np.uint8)
+    return codes, box
+
+
+def codes_to_input(codes: np.ndarray, spec: FrameSpec) -> np.ndarray:
+    """Stored uint8 frames (..., n, H, W[, 3]) -> normalised float32 input (..., channels, H, W)."""
+    return dequantize_to_input(codes) if spec.input_kind == "depth" else normalize_rgb(codes)
 
 
 class FrameBuffer:

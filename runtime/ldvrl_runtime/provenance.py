@@ -15,7 +15,8 @@ from typing import Any
 
 from ldvrl_runtime.fileio import write_json_atomic
 
-__all__ = ["cpu_model", "machine_info", "read_json_key", "result_record", "versions", "write_json_atomic"]
+__all__ = ["cpu_model", "machine_info", "peak_rss_bytes", "read_json_key", "result_record", "rss_bytes", "versions",
+           "write_json_atomic"]
 
 _LIBS = ("numpy", "opencv-python-headless", "onnxruntime", "onnx", "torch", "pybullet", "gymnasium",
          "ldvrl-bench")
@@ -49,6 +50,24 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "hostname": platform.node(),
     }
+
+
+def rss_bytes() -> int:
+    """This process's resident memory now, in bytes (Linux ``/proc/self/statm``; 0 where unavailable)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
+        return 0
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory so far, in bytes (``getrusage``; Linux reports KiB)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - Windows
+        return 0
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def versions() -> dict[str, str | None]:

@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 import torch
 
@@ -13,9 +12,8 @@ from ldvrl_bench.agents.networks import (
     conv_output_shape,
     count_parameters,
     model_size_table,
-    obs_to_arrays,
 )
-from ldvrl_runtime.frames import FrameSpec, normalize_bbox, normalize_depth
+from ldvrl_runtime.frames import FrameSpec
 
 
 def conv_params(c_in: int) -> int:
@@ -114,28 +112,3 @@ def test_fig12_counts_every_network():
     assert sizes == sorted(sizes)  # DQN is the smallest (the paper's point)
     with pytest.raises(ValueError, match="algo"):
         algorithm_networks("ppo", spec, cfg)
-
-
-def test_obs_to_arrays_uses_the_shared_normalisation():
-    spec = FrameSpec(width=64, height=36)
-    rng = np.random.default_rng(0)
-    depth = rng.uniform(0, 25, (5, 36, 64)).astype(np.float32)
-    box = np.array([10, 5, 30, 20], np.float32)
-    frames, bbox = obs_to_arrays({"depth_frames": depth, "bounding_box": box}, spec)
-    np.testing.assert_array_equal(frames, normalize_depth(depth, 20.0))
-    np.testing.assert_array_equal(bbox, normalize_bbox(box, 64, 36))
-    _, missing = obs_to_arrays({"depth_frames": depth, "bounding_box": np.full(4, -1, np.float32)}, spec)
-    assert np.all(missing == -1)
-
-
-def test_obs_to_arrays_rejects_bad_observations():
-    spec = FrameSpec(width=64, height=36)
-    good = {"depth_frames": np.zeros((5, 36, 64), np.float32), "bounding_box": np.zeros(4, np.float32)}
-    with pytest.raises(ValueError, match="depth_frames"):
-        obs_to_arrays({**good, "depth_frames": np.zeros((5, 36, 63), np.float32)}, spec)
-    with pytest.raises(ValueError, match="rgb_frames"):
-        obs_to_arrays(good, FrameSpec(width=64, height=36, input_kind="rgb"))
-    with pytest.raises(ValueError, match="bounding_box"):
-        obs_to_arrays({"depth_frames": good["depth_frames"]}, spec)
-    with pytest.raises(ValueError, match="shape"):
-        obs_to_arrays({**good, "bounding_box": np.zeros(5, np.float32)}, spec)

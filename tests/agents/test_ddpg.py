@@ -51,7 +51,7 @@ def test_action_is_argmax_of_clipped_noisy_scores():
         a_env, a_store = agent.act(o, rng)
         assert a_store.shape == (8,) and a_store.dtype == np.float32
         assert np.all(np.abs(a_store) <= 1.0) and a_env == int(np.argmax(a_store))
-    a_env, a_store = agent.act(o, rng, noise_std=0.0)
+    a_env, a_store = agent.act(o, rng, exploration=0.0)
     assert a_env == agent.greedy_action(o)
     np.testing.assert_allclose(a_store, agent.scores(o), atol=1e-6)
     counts = np.bincount([agent.random_action(rng)[0] for _ in range(800)], minlength=8)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ldvrl_bench.agents.training import load_model
+from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.sim import TrackingEnv
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights"

@@ -7,14 +7,14 @@ import torch
 
 from ldvrl_bench.agents.ddpg import DDPGConfig
 from ldvrl_bench.agents.dqn import DQNConfig
-from ldvrl_bench.agents.evaluation import run_episodes
+from ldvrl_bench.agents.episodes import run_episodes
+from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.toy_env import ToyTrackingEnv
 from ldvrl_bench.agents.training import (
     TIME_FIELDS,
     RunConfig,
     eval_env_seed,
-    load_model,
     train,
     train_env_seed,
 )
@@ -160,7 +160,7 @@ def test_run_config_validation():
 def test_ship_model_adds_sha256_to_the_manifest(tmp_path):
     import hashlib
 
-    from ldvrl_bench.agents.training import ship_model
+    from ldvrl_bench.agents.model_io import ship_model
 
     rc = RunConfig(algo="dqn", episodes=1, seed=0, env="toy", **TOY, tensorboard=False)
     train(rc, _tiny_dqn(), tmp_path / "r", progress=False)

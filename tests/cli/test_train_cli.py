@@ -45,7 +45,7 @@ def test_train_resume_evaluate_plot(tmp_path):
     assert rec["kind"] == "evaluate" and len(rec["results"]["episodes"]) == 4 and "versions" in rec
 
     # a shipped model file (weights/NAME.pt) evaluates exactly like its run directory
-    from ldvrl_bench.agents.training import ship_model
+    from ldvrl_bench.agents.model_io import ship_model
 
     shipped = ship_model(out, tmp_path / "weights", "tiny")
     assert set(shipped) == {"tiny.pt", "tiny.json"}

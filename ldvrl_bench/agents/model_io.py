@@ -1,0 +1,133 @@
+"""THE model-file format: ``save_model`` / ``load_model`` / ``ship_model``, and the one safe torch load.
+
+A model file (``runs/NAME/model.pt``, ``weights/NAME.pt``) is a ``torch.save`` of plain data and
+tensors only:
+
+* ``algo`` ("dqn" / "ddpg"), ``episode`` (training episodes done);
+* ``agent_config``, ``run_config``, ``frame_spec``, ``env_config``: the configs as JSON-able dicts
+  (rebuilt with THE config rule, :func:`ldvrl_runtime.configs.config_from_dict`);
+* ``policy``: the state dict of the network a deployed policy needs (DQN: the online Q-network).
+
+Every torch file the project reads (model files and checkpoints) goes through :func:`load_torch_file`,
+which uses ``torch.load(weights_only=True)``: tensors, dicts, lists and primitives only, so a crafted
+file cannot run code when it is loaded (a pickle with a ``__reduce__`` payload is refused).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
+from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+from ldvrl_bench.agents.protocol import Agent
+from ldvrl_runtime.configs import config_from_dict
+from ldvrl_runtime.detectors.model_files import update_dir_manifest
+from ldvrl_runtime.fileio import atomic_open, write_json_atomic
+from ldvrl_runtime.frames import FrameSpec
+
+AgentConfig = DQNConfig | DDPGConfig
+#: algorithm name -> (config class, agent class)
+ALGORITHMS: dict[str, tuple[type[DQNConfig] | type[DDPGConfig], type[DQNAgent] | type[DDPGAgent]]] = {
+    "dqn": (DQNConfig, DQNAgent), "ddpg": (DDPGConfig, DDPGAgent)}
+ALGOS = tuple(ALGORITHMS)
+
+
+def agent_config_from_dict(algo: str, d: dict[str, Any]) -> AgentConfig:
+    """The agent config of ``algo`` from its dict form (THE config rule)."""
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    return ALGORITHMS[algo][0].from_dict(d)
+
+
+def make_agent(algo: str, config: AgentConfig, spec: FrameSpec) -> Agent:
+    """A fresh agent of ``algo`` with ``config`` for observations of ``spec``."""
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    cfg_cls, agent_cls = ALGORITHMS[algo]
+    if type(config) is not cfg_cls:
+        raise ValueError(f"algo {algo!r} needs a {cfg_cls.__name__}, got {type(config).__name__}")
+    agent: Agent = agent_cls(config, spec)  # type: ignore[arg-type]
+    return agent
+
+
+def save_torch_file(obj: Any, path: Path) -> None:
+    """``torch.save`` through THE atomic write."""
+    with atomic_open(path, "wb") as fh:
+        torch.save(obj, fh)
+
+
+def load_torch_file(path: Path, what: str = "model file") -> Any:
+    """``torch.load(path, weights_only=True)``; ValueError naming the file when missing, damaged or unsafe.
+
+    ``weights_only=True`` rebuilds tensors and plain containers only: a file holding any other object
+    (a pickled class, a ``__reduce__`` payload) is refused before anything in it runs.
+    """
+    if not path.is_file():
+        raise ValueError(f"{what} missing: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises UnpicklingError (unsafe), RuntimeError / EOFError (damage)
+        if isinstance(e, pickle.UnpicklingError) and "weights_only" in str(e).lower().replace(" ", "_"):
+            raise ValueError(f"{what} {path} holds objects other than tensors and plain data: refused "
+                             f"(loading it could run code)") from e
+        raise ValueError(f"{what} is corrupt or truncated: {path} ({type(e).__name__}: {e})") from e
+
+
+def save_model(path: Path, agent: Agent, run_config: Any, spec: FrameSpec, episode: int,
+               env_config: dict[str, Any] | None = None) -> None:
+    """The deployable policy: weights + the configs needed to rebuild the network and its env (atomic)."""
+    save_torch_file({"algo": agent.algo, "agent_config": agent.config.to_dict(),
+                     "run_config": run_config.to_dict(), "frame_spec": spec.to_dict(),
+                     "env_config": env_config, "episode": episode, "policy": agent.policy_state_dict()}, path)
+
+
+def load_model(path: str | os.PathLike[str]) -> tuple[Agent, dict[str, Any]]:
+    """Rebuild the agent saved by :func:`save_model`; returns (agent, the saved record).
+
+    Raises:
+        ValueError: naming the file if it is missing, damaged, unsafe or not an ldvrl-bench model.
+    """
+    rec = load_torch_file(Path(path))
+    try:
+        algo = rec["algo"]
+        cfg = agent_config_from_dict(algo, rec["agent_config"])
+        spec = config_from_dict(FrameSpec, rec["frame_spec"])
+        agent = make_agent(algo, cfg, spec)
+        agent.load_policy_state_dict(rec["policy"])
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"model file {path} is not an ldvrl-bench model ({type(e).__name__}: {e})") from e
+    return agent, rec
+
+
+def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str) -> dict[str, Any]:
+    """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
+    ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
+
+    Raises:
+        ValueError: if the run has no model/config or ``name`` is not a plain file stem.
+    """
+    run, wd = Path(run_dir), Path(weights_dir)
+    if not name or "/" in name or name.startswith("."):
+        raise ValueError(f"name must be a plain file stem like 'dqn-depth-stack', got {name!r}")
+    model, cfg = run / "model.pt", run / "config.json"
+    for p in (model, cfg):
+        if not p.is_file():
+            raise ValueError(f"cannot ship {run}: {p} does not exist")
+    load_model(model)  # refuse a damaged model
+    wd.mkdir(parents=True, exist_ok=True)
+    dst_model, dst_cfg = wd / f"{name}.pt", wd / f"{name}.json"
+    with open(model, "rb") as src, atomic_open(dst_model, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    summary = run / "summary.json"
+    record = {"source_run": str(run), "config": json.loads(cfg.read_text(encoding="utf-8")),
+              "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
+    write_json_atomic(dst_cfg, record)
+    manifest = json.loads(update_dir_manifest(wd, [dst_model.name, dst_cfg.name]).read_text(encoding="utf-8"))
+    return {p.name: manifest["files"][p.name] for p in (dst_model, dst_cfg)}
