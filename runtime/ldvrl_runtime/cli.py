@@ -1,24 +1,214 @@
-"""`ldvrl-run`: the deployable runtime's command line (serving the exported DQN comes in a later issue)."""
+"""`ldvrl-run`: fly an exported DQN (``.onnx``) with nothing but numpy, OpenCV and ONNX Runtime.
+
+``ldvrl-run --model weights/dqn.onnx`` flies the embedded simulator closed-loop (the toolkit's
+source, found through the ``ldvrl_runtime.sources`` entry point) on the held-out evaluation seeds of
+``ldvrl-bench evaluate``; ``--source FILE`` replays a recording made by ``ldvrl-bench dataset
+episodes`` and reports how often the runtime took the recorded action.
+"""
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+from ldvrl_runtime.cli_errors import OneLineErrorsCommand
+
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
                   help="ldvrl-run: the deployable tracker runtime (numpy + OpenCV + ONNX Runtime only).")
 
+#: Default episodes of the simulator source (recordings default to all of theirs).
+SIM_EPISODES = 20
 
-@app.command()
-def info() -> None:
-    """Print the runtime's version and the libraries it runs on."""
+
+def parse_seeds(text: str) -> list[int]:
+    """"0,1,2" or "0-4" or "3" -> list of non-negative ints (ValueError naming the text otherwise)."""
+    out: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
+                continue
+            if "-" in part[1:]:
+                a, b = part.split("-", 1)
+                out += list(range(int(a), int(b) + 1))
+            else:
+                out.append(int(part))
+    except ValueError:
+        raise ValueError(f"--seeds must be integers like 0,1,2 or 0-4, got {text!r}") from None
+    if not out or min(out) < 0:
+        raise ValueError(f"--seeds must be non-negative integers like 0,1,2 or 0-4, got {text!r}")
+    return out
+
+
+def _version(value: bool) -> None:
+    if not value:
+        return
     import cv2
-    import numpy as np
     import onnxruntime as ort
 
     import ldvrl_runtime
+    from ldvrl_runtime.io import source_names
 
     typer.echo(f"ldvrl_runtime {ldvrl_runtime.__version__}")
     typer.echo(f"numpy {np.__version__}, opencv {cv2.__version__}, onnxruntime {ort.__version__}")
+    typer.echo(f"sources: {', '.join(source_names()) or 'none installed'} (and recording files)")
+    raise typer.Exit()
+
+
+def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int]) -> tuple[Any, str]:
+    """(the Source, where outcomes come from: "closed_loop" or "recording")."""
+    from ldvrl_runtime.io import RecordedSource, source_factory
+
+    p = Path(source)
+    if p.suffix == ".npz" or p.is_file():
+        rec = RecordedSource(p, episodes)
+        if rec.recording.spec != policy.spec:
+            raise ValueError(f"{p} holds frames {rec.recording.spec.to_dict()}, the model reads "
+                             f"{policy.spec.to_dict()}")
+        return rec, "recording"
+    factory = source_factory(source)
+    return factory(spec=policy.spec, speeds=policy.speeds, episodes=episodes or SIM_EPISODES, seeds=seeds), \
+        "closed_loop"
+
+
+def _detector_maker(name: str, policy: Any, threads: int) -> tuple[Any, Any]:
+    """(``EpisodeStart -> Detector``, the detector when it does not depend on the episode), via the registry."""
+    from ldvrl_runtime.detectors.registry import DetectorOptions, build_detector, get_detector
+
+    entry = get_detector(name)
+    base = DetectorOptions(input_kind=policy.spec.input_kind, threads=threads)
+    if entry.frame_kind(base) != "segmentation":
+        fixed = build_detector(name, base)
+        return (lambda ev: fixed), fixed
+
+    def for_episode(ev: Any) -> Any:
+        if ev.target_id is None:
+            raise ValueError(f"detector {name!r} needs the target's segmentation id, which this source does not give")
+        return build_detector(name, DetectorOptions(target_id=int(ev.target_id), threads=threads))
+
+    return for_episode, None
+
+
+def summarize(records: list[dict[str, Any]], tracker_report: dict[str, Any], *, outcomes_from: str,
+              n_boot: int = 10_000) -> dict[str, Any]:
+    """The run's summary: success rate with its bootstrap 95% CI, lengths, latency, faults, agreement."""
+    from ldvrl_runtime.stats import bootstrap_ci
+
+    if not records:
+        raise ValueError("no episode finished: nothing to summarise")
+    succ = [float(r["success"]) for r in records if r.get("success") is not None]
+    stages = tracker_report["stages"]
+    total = stages.get("total", {})
+    compared = sum(r["compared"] for r in records)
+    outcomes: dict[str, int] = {}
+    for r in records:
+        outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
+    return {
+        "episodes": len(records),
+        "success_rate": float(np.mean(succ)) if succ else None,
+        "success_ci95": list(bootstrap_ci(succ, n_boot=n_boot)) if succ else None,
+        "outcomes_from": outcomes_from,
+        "outcomes": outcomes,
+        "mean_length": float(np.mean([r["length"] for r in records])),
+        "decisions": int(sum(r["decisions"] for r in records)),
+        "p50_ms": total.get("p50_ms"),
+        "p99_ms": total.get("p99_ms"),
+        "stages": {k: {m: v[m] for m in ("n", "p50_ms", "p90_ms", "p99_ms", "mean_ms")} for k, v in stages.items()},
+        "faults": tracker_report["faults"],
+        "agreement": (sum(r["agreed"] for r in records) / compared) if compared else None,
+        "compared_decisions": compared,
+    }
+
+
+def _print_summary(s: dict[str, Any], title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    if s["success_rate"] is not None:
+        lo, hi = s["success_ci95"]
+        t.add_row(f"success rate ({s['outcomes_from']})", f"{s['success_rate']:.3f}  [95% CI {lo:.3f}, {hi:.3f}]")
+    t.add_row("episodes / decisions", f"{s['episodes']} / {s['decisions']}")
+    t.add_row("mean episode length", f"{s['mean_length']:.1f}")
+    if s["agreement"] is not None:
+        t.add_row("agreement with recorded actions", f"{s['agreement']:.4f} of {s['compared_decisions']}")
+    for name, v in s["stages"].items():
+        t.add_row(f"{name} p50 / p99 ms", f"{v['p50_ms']:.3f} / {v['p99_ms']:.3f}")
+    faults = {k: v for k, v in s["faults"].items() if v}
+    t.add_row("frame faults", ", ".join(f"{k} {v}" for k, v in faults.items()) or "none")
+    Console().print(t)
+
+
+@app.command(cls=OneLineErrorsCommand)
+def run(
+    model: Path = typer.Option(..., "--model", help="Exported policy (.onnx), e.g. weights/dqn.onnx."),
+    detector: str = typer.Option("seg", help="Detector from the runtime registry: seg, yolov4-tiny, yolov4."),
+    source: str = typer.Option("sim", help="'sim' (the embedded simulator, closed loop) or a recording .npz."),
+    episodes: int | None = typer.Option(None, min=1, help=f"Episodes (sim: default {SIM_EPISODES}; recording: all)."),
+    seeds: str = typer.Option("0", help="Evaluation seeds of the sim source, e.g. 0,1,2 or 0-2 (as evaluate)."),
+    sink: str = typer.Option("null", help="Where commands go: print, jsonl (with --sink-out) or null."),
+    sink_out: Path | None = typer.Option(None, help="The jsonl sink's file (never overwritten)."),
+    threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads (policy and ORT detectors)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
+    out: Path | None = typer.Option(None, help="Also write the result record (every episode) here (new file)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (stderr)."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the runtime's version, its libraries and installed sources."),
+) -> None:
+    """Fly an exported DQN: success rate with 95% CI, per-stage latency, frame faults (or replay agreement)."""
+    from ldvrl_runtime.io import make_sink
+    from ldvrl_runtime.pipeline import Tracker, serve
+    from ldvrl_runtime.policy import OnnxPolicy
+    from ldvrl_runtime.provenance import result_record, write_json_atomic
+
+    seed_list = parse_seeds(seeds)
+    if out is not None and out.exists():
+        raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
+    policy = OnnxPolicy(model, intra_op_threads=threads)
+    make_detector, fixed_detector = _detector_maker(detector, policy, threads)
+    src, outcomes_from = _open_source(source, policy, episodes, seed_list)
+    snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None)
+    tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds)
+    n_total = getattr(src, "n_episodes", None) or len(getattr(src, "env_seeds", [])) or None
+    bar_ctx, advance = _progress(progress and not as_json and sink != "print", n_total)
+    with bar_ctx, snk:
+        records = serve(src, tracker, snk, detector_for=make_detector, on_episode=advance)
+    summary = summarize(records, tracker.report(), outcomes_from=outcomes_from)
+    config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
+              "sink": sink, "threads": threads}
+    results = {**summary, "policy": policy.describe(), "source": src.describe(), "sink": snk.describe(),
+               "fault_policy": tracker.report()["fault_policy"], "per_episode": records}
+    if out is not None:
+        write_json_atomic(out, result_record("ldvrl-run", results, config=config, seed=seed_list[0]))
+    if as_json:
+        typer.echo(json.dumps({**summary, "config": config, "policy": policy.describe()}, indent=2))
+        return
+    _print_summary(summary, f"ldvrl-run: {model.name} on {source} ({detector} detector)")
+
+
+def _progress(enabled: bool, total: int | None) -> tuple[Any, Any]:
+    """(context manager, per-episode callback) of a rich progress bar on stderr (a no-op when disabled)."""
+    import contextlib
+
+    if not enabled:
+        return contextlib.nullcontext(), None
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("ldvrl-run"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
+                   TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+    task = bar.add_task("episodes", total=total, last="")
+
+    def advance(rec: dict[str, Any]) -> None:
+        bar.update(task, advance=1, last=str(rec.get("outcome")))
+
+    return bar, advance
 
 
 def main() -> None:

@@ -209,6 +209,20 @@ class FrameBuffer:
             raise ValueError(f"frame must have shape {self.shape}, got {f.shape}")
         self._frames.append(f.astype(self.dtype, copy=True))
 
+    def repeat_newest(self, times: int = 1) -> None:
+        """Fill ``times`` missing slots with the newest frame (the tracker's answer to a dropped frame)."""
+        if not self._frames:
+            raise ValueError("FrameBuffer is empty: nothing to repeat")
+        for _ in range(times):
+            self._frames.append(self._frames[-1])
+
+    @property
+    def newest(self) -> np.ndarray:
+        """The most recent frame (ValueError when empty)."""
+        if not self._frames:
+            raise ValueError("FrameBuffer is empty")
+        return self._frames[-1]
+
     def clear(self) -> None:
         self._frames.clear()
 

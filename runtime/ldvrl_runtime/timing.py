@@ -105,3 +105,56 @@ def time_callable(fn: Callable[[], Any], *, warmup: int = 10, min_runs: int = 30
         if max_runs is not None and len(samples) >= max_runs:
             break
     return TimingResult(samples_ms=samples, warmup=warmup)
+
+
+class StageTimer:
+    """Per-stage latency of a pipeline that runs in a loop (detect, preprocess, infer, total...).
+
+    Where :func:`time_callable` times one callable in isolation, a StageTimer accounts for the
+    stages of live calls: ``with timer.stage("detect"): ...`` appends one sample to that stage. The
+    samples are kept whole, and :meth:`result` turns a stage into the same :class:`TimingResult`
+    (p50/p90/p99) that every other latency figure uses.
+    """
+
+    def __init__(self) -> None:
+        self.samples_ms: dict[str, list[float]] = {}
+
+    def add(self, stage: str, ms: float) -> None:
+        """Record one sample of ``stage`` in milliseconds."""
+        self.samples_ms.setdefault(stage, []).append(float(ms))
+
+    def stage(self, name: str) -> _Stage:
+        """A context manager that times its body as one sample of stage ``name``."""
+        return _Stage(self, name)
+
+    def result(self, stage: str) -> TimingResult:
+        """The distribution of ``stage`` (ValueError naming the recorded stages when it has none)."""
+        if not self.samples_ms.get(stage):
+            raise ValueError(f"no samples for stage {stage!r}; recorded: {sorted(self.samples_ms)}")
+        return TimingResult(samples_ms=list(self.samples_ms[stage]), warmup=0)
+
+    def summary(self, *, with_samples: bool = False) -> dict[str, dict[str, Any]]:
+        """``{stage: {n, p50_ms, p90_ms, p99_ms, mean_ms, ...}}`` for every stage with samples."""
+        out: dict[str, dict[str, Any]] = {}
+        for name, samples in self.samples_ms.items():
+            if not samples:
+                continue
+            s = TimingResult(samples_ms=samples).summary()
+            if not with_samples:
+                s.pop("samples_ms")
+            out[name] = s
+        return out
+
+
+class _Stage:
+    __slots__ = ("_timer", "_name", "_t0")
+
+    def __init__(self, timer: StageTimer, name: str) -> None:
+        self._timer, self._name, self._t0 = timer, name, 0
+
+    def __enter__(self) -> _Stage:
+        self._t0 = time.perf_counter_ns()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._timer.add(self._name, (time.perf_counter_ns() - self._t0) / 1e6)

@@ -1,0 +1,1 @@
+"""Recorded data: episode recordings (full observations + actions) for ``ldvrl-run`` replays and export checks."""
