@@ -9,6 +9,7 @@ from ldvrl_bench.cli.dataset import dataset_app
 from ldvrl_bench.cli.detect import detect
 from ldvrl_bench.cli.env import env_app
 from ldvrl_bench.cli.evaluate import evaluate
+from ldvrl_bench.cli.export import export
 from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
 from ldvrl_bench.cli.train import train
@@ -24,6 +25,7 @@ app.add_typer(dataset_app, name="dataset")
 app.command("detect")(detect)
 app.command("train")(train)
 app.command("evaluate")(evaluate)
+app.command("export")(export)
 app.command("plot")(plot)
 app.command("models")(models)
 
