@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_runtime.fileio import atomic_open, write_text_atomic
 from ldvrl_runtime.provenance import read_json_key
 
 # two-sided 95% Student-t critical values, by degrees of freedom
@@ -173,12 +174,12 @@ def plot_runs(run_dirs: list[str | os.PathLike[str]], out_dir: str | os.PathLike
             "success_rate_last_50": float(np.mean([r["success"][last].mean() for r in members])),
             "first_epoch_success_ma_ge_0.9": int(reach[0]) + 1 if reach.size else None,
         })
-    with open(out / "curves_summary.csv", "w", newline="", encoding="utf-8") as fh:
+    with atomic_open(out / "curves_summary.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=list(table[0]))
         w.writeheader()
         w.writerows(table)
     md = ["| " + " | ".join(table[0]) + " |", "|" + "---|" * len(table[0])]
     for row in table:
         md.append("| " + " | ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()) + " |")
-    (out / "curves_summary.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+    write_text_atomic(out / "curves_summary.md", "\n".join(md) + "\n")
     return {"figures": figures, "groups": table}

@@ -184,26 +184,31 @@ def record_sample(out: str | os.PathLike[str], *, frames: int = DEFAULT_FRAMES, 
     if policy not in ("servo", "random"):
         raise ValueError(f"policy must be 'servo' or 'random', got {policy!r}")
     # The simulator is optional (the [sim] extra); import it only here.
-    from ldvrl_bench.agents.baselines import RandomPolicy, ServoPolicy
+    from ldvrl_bench.agents.baselines import make_policy
+    from ldvrl_bench.agents.episodes import EpisodeStep, run_episode
     from ldvrl_bench.sim import EnvConfig, TrackingEnv
 
     config = EnvConfig()
     env = TrackingEnv(obs_mode="full", config=config)
-    act = ServoPolicy() if policy == "servo" else RandomPolicy(seed)
+    act = make_policy(policy, seed=seed, env=env)
     depth, rgb, seg, boxes, ids = [], [], [], [], []
+
+    def record(step: EpisodeStep) -> bool:
+        depth.append(step.obs["depth_frames"][-1])
+        rgb.append(step.obs["rgb_frames"][-1])
+        seg.append(step.obs["seg_frames"][-1])
+        boxes.append(step.obs["bounding_box"])
+        ids.append(env.target_id)
+        return len(seg) >= frames
+
     episode = 0
     try:
-        obs, _ = env.reset(seed=seed)
-        while len(seg) < frames:
-            obs, _, terminated, truncated, _ = env.step(act(obs))
-            depth.append(obs["depth_frames"][-1])
-            rgb.append(obs["rgb_frames"][-1])
-            seg.append(obs["seg_frames"][-1])
-            boxes.append(obs["bounding_box"])
-            ids.append(env.target_id)
-            if terminated or truncated:
-                episode += 1
-                obs, _ = env.reset(seed=seed + episode)
+        while True:
+            rec = run_episode(env, act, seed + episode, on_step=record)
+            if len(seg) >= frames:
+                episode += int(rec["ended"])  # an episode that ended on the last frame: the next one was begun
+                break
+            episode += 1
     finally:
         env.close()
     cfg_dict: Any = config.to_dict() if hasattr(config, "to_dict") else repr(config)

@@ -23,6 +23,7 @@ def rollout(
 ) -> None:
     """Run a reference policy; print per-episode length, return and outcome."""
     from ldvrl_bench.agents.baselines import make_policy
+    from ldvrl_bench.agents.episodes import run_episode
     from ldvrl_bench.sim import TrackingEnv
     from ldvrl_bench.sim.video import episode_frame, write_gif
 
@@ -33,21 +34,17 @@ def rollout(
     env = TrackingEnv(obs_mode="full" if gif else "depth", render_mode="rgb_array" if gif else None)
     rows = []
     frames: list[np.ndarray] = []
+
+    def draw(obs: dict[str, np.ndarray]) -> None:
+        frames.append(episode_frame(obs, env.target_id, env.render()))
+
     for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep)
         pol.reset(seed=seed + ep)
-        ret = 0.0
-        while True:
-            if gif and ep == 0:
-                frames.append(episode_frame(obs, env.target_id, env.render()))
-            obs, r, term, trunc, info = env.step(pol(obs))
-            ret += r
-            if term or trunc:
-                break
-        if gif and ep == 0:
-            frames.append(episode_frame(obs, env.target_id, env.render()))
-        rows.append({"episode": ep, "seed": seed + ep, "length": info["step"], "return": round(ret, 4),
-                     "outcome": info["outcome"]})
+        record = ep == 0 and gif is not None
+        rec = run_episode(env, pol, seed + ep, on_reset=draw if record else None,
+                          on_step=(lambda step: draw(step.obs)) if record else None)
+        rows.append({"episode": ep, "seed": seed + ep, "length": rec["length"], "return": round(rec["return"], 4),
+                     "outcome": rec["outcome"]})
     env.close()
     summary = {
         "policy": policy,

@@ -10,9 +10,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+#: Requests with more episodes than this in total say how many they will run before starting.
+ANNOUNCE_EPISODES = 1_000
+
 
 def parse_seeds(text: str) -> list[int]:
-    """"0,1,2" or "0-4" or "3" -> list of ints."""
+    """"0,1,2" or "0-4" or "3" -> list of ints (ValueError naming the bad part)."""
     out: list[int] = []
     for part in text.split(","):
         part = part.strip()
@@ -20,15 +23,18 @@ def parse_seeds(text: str) -> list[int]:
             continue
         try:
             if "-" in part[1:]:
-                a, b = part.split("-", 1)
-                out += list(range(int(a), int(b) + 1))
+                a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise ValueError(f"--seeds range {part!r} is reversed: write it low-high, e.g. {b}-{a}")
+                out += list(range(a, b + 1))
             else:
                 out.append(int(part))
         except ValueError as e:
-            raise typer.BadParameter(f"seeds must be integers like 0,1,2 or 0-4, got {text!r}",
-                                     param_hint="--seeds") from e
+            if "reversed" in str(e):
+                raise
+            raise ValueError(f"--seeds must be integers like 0,1,2 or 0-4, got {text!r}") from e
     if not out or min(out) < 0:
-        raise typer.BadParameter(f"seeds must be non-negative integers, got {text!r}", param_hint="--seeds")
+        raise ValueError(f"--seeds must be non-negative integers, got {text!r}")
     return out
 
 
@@ -37,7 +43,7 @@ def evaluate(
     policy: str | None = typer.Option(None, help="Evaluate a baseline instead: random or servo."),
     episodes: int = typer.Option(20, min=1, help="Episodes per (run or baseline, seed)."),
     seeds: str = typer.Option("0", help="Held-out evaluation seeds, e.g. 0,1,2 or 0-2."),
-    env: str = typer.Option("uav", help="Env for baselines: uav or toy (runs use their own)."),
+    env: str = typer.Option("uav", help="Env for baselines: uav, toy or a Gymnasium id (runs use their own)."),
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
     out: Path | None = typer.Option(None, help="Also write the result record (with every episode) here."),
     n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs."),
@@ -49,11 +55,12 @@ def evaluate(
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     seed_list = parse_seeds(seeds)
-    try:
-        res = run_eval([str(r) for r in run], policy, episodes=episodes, seeds=seed_list, env=env,
-                       n_boot=n_boot, progress=progress and not as_json)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
+    total = (len(run) + (1 if policy else 0)) * episodes * len(seed_list)
+    if total > ANNOUNCE_EPISODES:
+        typer.echo(f"evaluate: running {total:,} episodes ({episodes} per source and seed, {len(seed_list)} "
+                   f"seed(s)); Ctrl-C to stop", err=True)
+    res = run_eval([str(r) for r in run], policy, episodes=episodes, seeds=seed_list, env=env,
+                   n_boot=n_boot, progress=progress and not as_json)
     config: dict[str, Any] = {"runs": [str(r) for r in run], "policy": policy, "episodes": episodes, "seeds": seed_list,
               "env": env, "n_boot": n_boot}
     record = result_record("evaluate", res, config=config, seed=seed_list[0])

@@ -19,11 +19,8 @@ def models(
     from ldvrl_runtime.frames import FrameSpec
     from ldvrl_runtime.provenance import result_record
 
-    try:
-        spec = FrameSpec(input_kind=input_kind)
-        net = NetworkConfig(encoder=encoder)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
+    spec = FrameSpec(input_kind=input_kind)
+    net = NetworkConfig(encoder=encoder)
     rows = model_size_table(spec, net)
     if as_json:
         rec = result_record("models", rows, config={"frame_spec": spec.to_dict(), "network": net.to_dict()})

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import typer
+
+from ldvrl_bench.agents.common import OffPolicyConfig
 
 
 def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
@@ -15,7 +17,7 @@ def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            raise typer.BadParameter(f"expected KEY=VALUE, got {item!r}", param_hint=what)
+            raise ValueError(f"{what} expects KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         try:
             out[k.strip()] = json.loads(v)
@@ -24,80 +26,112 @@ def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
     return out
 
 
-def _apply_agent_overrides(cfg: Any, overrides: dict[str, Any]) -> Any:
+def apply_agent_overrides(cfg: OffPolicyConfig, overrides: dict[str, Any]) -> OffPolicyConfig:
+    """``cfg`` with ``--set`` overrides (``field`` or ``network.field``), each type-checked against its field."""
     from ldvrl_bench.agents.networks import NetworkConfig
+    from ldvrl_runtime.configs import check_value
 
-    names = {f.name for f in fields(cfg)}
-    net = cfg.network.to_dict()
+    net: dict[str, Any] = {}
     top: dict[str, Any] = {}
     for k, v in overrides.items():
         if k.startswith("network."):
             key = k.split(".", 1)[1]
-            if key not in net:
-                raise ValueError(f"unknown network field {key!r} (fields: {sorted(net)})")
-            net[key] = v
-        elif k in names and k != "network":
-            top[k] = v
+            net[key] = check_value(NetworkConfig, key, v)
+        elif k == "network":
+            raise ValueError("--set network=... is not supported: set its fields, e.g. --set network.fc_dims=[64]")
         else:
-            raise ValueError(f"unknown {type(cfg).__name__} field {k!r} (fields: {sorted(names - {'network'})})")
-    return replace(cfg, network=NetworkConfig.from_dict(net), **top)
+            top[k] = check_value(type(cfg), k, v)
+    return replace(cfg, network=replace(cfg.network, **net), **top)
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """Refuse an --out that is a file, or an existing folder holding something other than a run (unless forced)."""
+    from ldvrl_bench.agents.training import is_run_directory
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a run directory: choose a directory such as runs/NAME")
+    if out.is_dir() and not is_run_directory(out) and any(out.iterdir()) and not force:
+        raise ValueError(f"--out {out} is an existing folder that is not a training run: choose a new one "
+                         f"(e.g. runs/NAME) or pass --force to write the run into it")
+
+
+def _done_episodes(out: Path) -> int:
+    from ldvrl_runtime.provenance import read_json_key
+
+    latest = out / "checkpoints" / "LATEST"
+    return int(read_json_key(latest, "episode", "checkpoint pointer")) if latest.is_file() else 0
 
 
 def train(
     out: Path = typer.Option(..., "--out", help="Run directory, e.g. runs/NAME."),
-    algo: str = typer.Option("dqn", help="dqn (Algorithm 1) or ddpg (Algorithm 2)."),
-    encoder: str = typer.Option("stack", help="Temporal encoder: stack (frames as channels, paper) or lstm."),
-    input_kind: str = typer.Option("depth", "--input", help="Network input: depth or rgb frames."),
-    preset: str = typer.Option("paper", help="Hyperparameter preset: paper or tuned (see docs/agents.md)."),
-    episodes: int | None = typer.Option(None, min=1, help="Training episodes ('epochs'); default 400."),
-    seed: int = typer.Option(0, min=0, help="Seed of networks, exploration, sampling and env episodes."),
-    env: str = typer.Option("uav", help="uav (the PyBullet TrackingEnv) or toy (tiny test task)."),
+    algo: str | None = typer.Option(None, help="dqn (Algorithm 1, default) or ddpg (Algorithm 2)."),
+    encoder: str | None = typer.Option(None, help="Temporal encoder: stack (frames as channels, paper; default) "
+                                                  "or lstm."),
+    input_kind: str | None = typer.Option(None, "--input", help="Network input: depth (default) or rgb frames."),
+    preset: str | None = typer.Option(None, help="Hyperparameter preset: paper (default) or tuned (docs/agents.md)."),
+    episodes: int | None = typer.Option(None, min=1, help="Training episodes ('epochs'); default 400. With "
+                                                          "--resume: the new total (not below what is done)."),
+    seed: int | None = typer.Option(None, min=0, help="Seed of networks, exploration, sampling and env episodes "
+                                                      "(default 0)."),
+    env: str | None = typer.Option(None, help="uav (ldvrl/UAVTracking-v0, default) or toy (ldvrl/ToyTracking-v0), "
+                                              "or a Gymnasium id."),
     env_set: list[str] = typer.Option([], "--env-set", help="Env config field, KEY=VALUE (repeatable)."),
     agent_set: list[str] = typer.Option([], "--set", help="Agent config field, KEY=VALUE or network.KEY=VALUE "
                                                           "(repeatable), e.g. --set learning_rate=1e-4."),
     precision: str | None = typer.Option(None, help="Override the preset's update precision: fp32 or bf16."),
-    checkpoint_every: int = typer.Option(25, min=1, help="Checkpoint every N episodes."),
-    threads: int = typer.Option(1, min=1, help="torch intra-op threads (1 is robust on a shared machine; "
-                                                  "2 is ~1.8x faster per update on an idle 2-core one)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint "
-                                                        "(its saved configs are used; --episodes may extend it)."),
-    tensorboard: bool = typer.Option(True, "--tensorboard/--no-tensorboard", help="Write TensorBoard logs."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    checkpoint_every: int | None = typer.Option(None, min=1, help="Checkpoint every N episodes (default 25)."),
+    threads: int | None = typer.Option(None, min=1, help="torch intra-op threads (default 1, robust on a shared "
+                                                         "machine; 2 is ~1.8x faster per update on an idle "
+                                                         "2-core one)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint with "
+                                                        "its saved configs (only --episodes may change)."),
+    force: bool = typer.Option(False, "--force", help="Write into an existing --out folder that is not a run."),
+    tensorboard: bool | None = typer.Option(None, "--tensorboard/--no-tensorboard",
+                                            help="Write TensorBoard logs (default on)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars (warm-up, episodes)."),
 ) -> None:
     """Train an agent; writes config.json, episodes.csv, tb/, checkpoints/, model.pt and summary.json."""
     from ldvrl_bench.agents.ddpg import DDPGConfig
     from ldvrl_bench.agents.dqn import DQNConfig
-    from ldvrl_bench.agents.training import RunConfig, agent_config_from_dict
+    from ldvrl_bench.agents.training import RunConfig, read_run_record, saved_configs
     from ldvrl_bench.agents.training import train as run_training
 
-    try:
-        if resume:
-            cfg_path = out / "config.json"
-            if not cfg_path.is_file():
-                raise ValueError(f"cannot resume: {cfg_path} does not exist")
-            saved = json.loads(cfg_path.read_text(encoding="utf-8"))["config"]
-            rc = RunConfig.from_dict(saved["run"])
-            if episodes is not None:
-                rc = replace(rc, episodes=episodes)
-            cfg: Any = agent_config_from_dict(rc.algo, saved["agent"])
-        else:
-            if algo not in ("dqn", "ddpg"):
-                raise typer.BadParameter(f"must be dqn or ddpg, got {algo!r}", param_hint="--algo")
-            base = DQNConfig if algo == "dqn" else DDPGConfig
-            cfg = base.preset_named(preset)
-            overrides = parse_assignments(agent_set, "--set")
-            overrides["network.encoder"] = encoder
-            if precision is not None:
-                overrides["precision"] = precision
-            cfg = _apply_agent_overrides(cfg, overrides)
-            rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed, env=env,
-                           env_kwargs=parse_assignments(env_set, "--env-set"), input_kind=input_kind,
-                           checkpoint_every=checkpoint_every, torch_threads=threads, tensorboard=tensorboard)
-        res = run_training(rc, cfg, out, resume=resume, progress=progress)
-    except (ValueError, TypeError) as e:
-        raise typer.BadParameter(str(e)) from e
+    cfg: OffPolicyConfig
+    if resume:
+        given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
+                 "--env": env, "--env-set": env_set or None, "--set": agent_set or None, "--precision": precision,
+                 "--checkpoint-every": checkpoint_every, "--threads": threads, "--tensorboard": tensorboard,
+                 "--force": force or None}
+        conflicts = [k for k, v in given.items() if v is not None]
+        if conflicts:
+            raise ValueError(f"--resume continues {out} with its saved configs: {', '.join(conflicts)} would be "
+                             f"ignored; drop {'it' if len(conflicts) == 1 else 'them'} (only --episodes may change)")
+        rc, cfg = saved_configs(read_run_record(out))
+        if episodes is not None:
+            done = _done_episodes(out)
+            if episodes < done:
+                raise ValueError(f"--episodes {episodes} is below the {done} episodes {out} has already done")
+            rc = replace(rc, episodes=episodes)
+    else:
+        _check_out(out, force)
+        algo = algo or "dqn"
+        if algo not in ("dqn", "ddpg"):
+            raise ValueError(f"--algo must be dqn or ddpg, got {algo!r}")
+        base: type[DQNConfig] | type[DDPGConfig] = DQNConfig if algo == "dqn" else DDPGConfig
+        cfg = base.preset_named(preset or "paper")
+        overrides = parse_assignments(agent_set, "--set")
+        overrides["network.encoder"] = encoder or "stack"
+        if precision is not None:
+            overrides["precision"] = precision
+        cfg = apply_agent_overrides(cfg, overrides)
+        rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed or 0, env=env or "uav",
+                       env_kwargs=parse_assignments(env_set, "--env-set"), input_kind=input_kind or "depth",
+                       checkpoint_every=checkpoint_every or 25, torch_threads=threads or 1,
+                       tensorboard=True if tensorboard is None else tensorboard)
+    res = run_training(rc, cfg, out, resume=resume, progress=progress)
     s = res.summary
     typer.echo(f"done: {res.episodes_done} episodes, {res.global_step} env steps -> {out}")
     typer.echo(f"  last-50 success rate {s['success_rate_last_50']:.2f}, mean length {s['mean_length_last_50']:.1f}; "
                f"env {s['env_ms_per_step']:.1f} ms/step, update {s['update_ms_per_train_step']:.1f} ms/step, "
+               f"checkpoints {s['time_s'].get('checkpoint_s', 0.0):.1f} s, "
                f"peak RSS {s['peak_rss_bytes'] / 2**20:.0f} MiB")
