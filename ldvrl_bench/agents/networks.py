@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from ldvrl_runtime.actions import N_ACTIONS
+from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.frames import FrameSpec
 
 ENCODERS = ("stack", "lstm")
@@ -89,8 +90,8 @@ class NetworkConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NetworkConfig:
-        return cls(encoder=d["encoder"], conv_layers=tuple(tuple(x) for x in d["conv_layers"]),
-                   fc_dims=tuple(d["fc_dims"]), head_hidden=tuple(d["head_hidden"]))
+        """THE config rule: unknown keys refused by name, missing ones get their defaults, lists -> tuples."""
+        return config_from_dict(cls, d)
 
 
 def check_inputs(frames: torch.Tensor, bbox: torch.Tensor, spec: FrameSpec) -> None:

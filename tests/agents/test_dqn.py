@@ -136,3 +136,28 @@ def test_stored_terminal_flags():
     assert stored_terminal(opt, True, False, lost) is True
     assert stored_terminal(paper, False, True, {"outcome": "truncated"}) is False
     assert stored_terminal(DQNConfig(timeout_is_terminal=True), False, True, {"outcome": "truncated"}) is True
+
+
+def test_dqn_and_ddpg_share_one_off_policy_base_and_the_config_rule():
+    from ldvrl_bench.agents.common import OffPolicyConfig
+    from ldvrl_bench.agents.ddpg import DDPGConfig
+
+    assert issubclass(DQNConfig, OffPolicyConfig) and issubclass(DDPGConfig, OffPolicyConfig)
+    # one validation, naming the class it runs for
+    for cls in (DQNConfig, DDPGConfig):
+        with pytest.raises(ValueError, match=rf"{cls.__name__}\.batch_size must be an integer >= 1"):
+            cls(batch_size=0)
+        with pytest.raises(ValueError, match=rf"{cls.__name__}\.preset must be one of"):
+            cls(preset="best")
+    # from_dict: unknown keys named, missing keys defaulted, the nested network rebuilt from lists
+    d = DQNConfig.tuned().to_dict()
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['learnig_rate'\]"):
+        DQNConfig.from_dict({**d, "learnig_rate": 1.0})
+    old_file = {k: v for k, v in d.items() if k != "channels_last"}  # a run file from before the field existed
+    old_file["network"] = {"encoder": "stack", "conv_layers": [[16, 5, 4], [32, 3, 2], [64, 3, 1]],
+                           "fc_dims": [512, 256, 128], "head_hidden": [256]}
+    back = DQNConfig.from_dict(old_file)
+    assert back.channels_last is True and back.network == DQNConfig.tuned().network
+    assert NetworkConfig.from_dict({"head_hidden": [4]}) == NetworkConfig(head_hidden=(4,))
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['width'\]"):
+        NetworkConfig.from_dict({"width": 3})

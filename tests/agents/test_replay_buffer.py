@@ -145,3 +145,47 @@ def test_save_load_roundtrip_and_truncated_file(tmp_path):
         ReplayBuffer(20, SPEC).load(tmp_path)
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(21, SPEC).load(tmp_path)
+
+
+def test_save_writes_only_the_filled_part_and_load_fills_the_preallocated_arrays(tmp_path):
+    rb = ReplayBuffer(50, SPEC)  # 56 observation slots, 50 transitions
+    fill(rb, [7, 9, 6])  # 22 transitions, 25 observations
+    sizes = rb.save(tmp_path)
+    frame_bytes = 2 * 8 * 16  # one uint8 observation (2 frames of 8x16)
+    header = (tmp_path / "replay_frames.npy").stat().st_size - 25 * frame_bytes
+    assert 0 < header <= 128  # the .npy header, then exactly the 25 written observations
+    assert sizes["replay_frames.npy"] == 25 * frame_bytes + header
+    assert np.load(tmp_path / "replay_s_slot.npy").shape == (22,)
+    assert np.load(tmp_path / "replay_boxes.npy").shape == (25, 4)
+    rb2 = ReplayBuffer(50, SPEC)
+    arrays = {name: getattr(rb2, name) for name in ("frames", "boxes", "s_slot", "actions", "rewards", "terminated")}
+    rb2.load(tmp_path)
+    for name, arr in arrays.items():
+        assert getattr(rb2, name) is arr  # read into the buffer's own arrays: no second copy
+        np.testing.assert_array_equal(arr, getattr(rb, name))
+    # after wrapping around, every slot is written and saved
+    fill(rb, [30, 30])
+    rb.save(tmp_path)
+    assert np.load(tmp_path / "replay_frames.npy").shape[0] == rb.obs_slots
+    assert np.load(tmp_path / "replay_actions.npy").shape[0] == 50
+
+
+def test_load_accepts_whole_array_files_of_older_checkpoints(tmp_path):
+    rb = ReplayBuffer(20, SPEC)
+    fill(rb, [4, 5])
+    rb.save(tmp_path)
+    import json
+
+    for name in ("frames", "boxes", "s_slot", "actions", "rewards", "terminated"):
+        np.save(tmp_path / f"replay_{name}.npy", getattr(rb, name), allow_pickle=False)  # the whole array
+    meta = json.loads((tmp_path / "replay_meta.json").read_text())
+    del meta["obs_written"]
+    (tmp_path / "replay_meta.json").write_text(json.dumps(meta))
+    rb2 = ReplayBuffer(20, SPEC)
+    rb2.load(tmp_path)
+    b1, b2 = rb.sample(8, np.random.default_rng(0)), rb2.sample(8, np.random.default_rng(0))
+    np.testing.assert_array_equal(b1.frames, b2.frames)
+    np.testing.assert_array_equal(b1.actions, b2.actions)
+    np.save(tmp_path / "replay_rewards.npy", np.zeros(21, np.float32))  # longer than the buffer
+    with pytest.raises(ValueError, match="replay_rewards.npy"):
+        ReplayBuffer(20, SPEC).load(tmp_path)

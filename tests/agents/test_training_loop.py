@@ -179,3 +179,65 @@ def test_ship_model_adds_sha256_to_the_manifest(tmp_path):
     assert agent.algo == "dqn"
     with pytest.raises(ValueError, match="model.pt"):
         ship_model(tmp_path / "nothing", wd, "x")
+
+
+def test_toy_task_is_a_registered_gymnasium_env(tmp_path):
+    import gymnasium as gym
+
+    from ldvrl_bench import TOY_ENV_ID
+    from ldvrl_bench.agents.envs import env_config_dict, env_id, make_env
+
+    env = gym.make(TOY_ENV_ID, width=32, height=32, n_frames=2)
+    obs, _ = env.reset(seed=0)
+    assert obs["depth_frames"].shape == (2, 32, 32) and env.action_space.n == 8
+    assert env_id("toy") == TOY_ENV_ID == env_id(TOY_ENV_ID)
+    assert env_config_dict(make_env("toy", {"max_steps": 7}, "depth"))["max_steps"] == 7
+    with pytest.raises(ValueError, match="ldvrl/UAVTracking-v0"):
+        env_id("atari")
+    # a run named by the Gymnasium id trains like one named "toy"
+    rc = RunConfig(algo="dqn", episodes=2, seed=1, env=TOY_ENV_ID, **TOY, tensorboard=False)
+    train(rc, _tiny_dqn(), tmp_path / "id", progress=False)
+    train(RunConfig(**{**rc.to_dict(), "env": "toy"}), _tiny_dqn(), tmp_path / "alias", progress=False)
+    assert rows_of(tmp_path / "id") == rows_of(tmp_path / "alias")
+
+
+def test_run_config_from_dict_follows_the_config_rule():
+    assert RunConfig.from_dict({"algo": "ddpg"}) == RunConfig(algo="ddpg")  # missing keys: defaults
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['epsiodes'\]"):
+        RunConfig.from_dict({"epsiodes": 3})
+    with pytest.raises(ValueError, match="RunConfig.seed must be an integer"):
+        RunConfig.from_dict({"seed": "one"})
+
+
+def test_ddpg_logs_its_noise_as_noise_std_and_resumes_an_old_epsilon_csv(tmp_path):
+    from ldvrl_bench.agents.training import read_rows
+
+    cfg = DDPGConfig(learning_starts=20, buffer_size=200, batch_size=4, exploration_noise=0.3,
+                     network=NetworkConfig(fc_dims=(8,)))
+    rc = RunConfig(algo="ddpg", episodes=3, seed=0, env="toy", **TOY, checkpoint_every=1, tensorboard=False)
+    train(rc, cfg, tmp_path / "r", progress=False, stop_after_episodes=2)
+    csv_path = tmp_path / "r" / "episodes.csv"
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert "noise_std" in header and "epsilon" not in header
+    assert [r["noise_std"] for r in rows_of(tmp_path / "r")] == ["0.3", "0.3"]
+    # a run written before the rename: its CSV says epsilon; resume reads it and continues under the new name
+    csv_path.write_text(csv_path.read_text().replace("noise_std", "epsilon", 1))
+    assert read_rows(csv_path, "noise_std")[0]["noise_std"] == "0.3"
+    train(rc, cfg, tmp_path / "r", resume=True, progress=False)
+    rows = rows_of(tmp_path / "r")
+    assert len(rows) == 3 and all(r["noise_std"] == "0.3" for r in rows)
+    # DQN keeps epsilon: it is one
+    train(RunConfig(episodes=1, env="toy", **TOY, tensorboard=False), _tiny_dqn(), tmp_path / "d", progress=False)
+    assert "epsilon" in (tmp_path / "d" / "episodes.csv").read_text().splitlines()[0]
+
+
+def test_summary_reports_checkpoint_time_and_a_checkpoint_is_small_for_a_short_run(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=2, seed=0, env="toy", **TOY, checkpoint_every=1, tensorboard=False)
+    res = train(rc, DQNConfig(learning_starts=30, buffer_size=10_000, batch_size=8,
+                              network=NetworkConfig(fc_dims=(16,))), tmp_path / "r", progress=False)
+    assert res.summary["time_s"]["checkpoint_s"] > 0
+    ck = tmp_path / "r" / "checkpoints" / "ckpt-000002"
+    frames = np.load(ck / "replay_frames.npy")
+    # every observation written so far (one per step plus one per reset, warm-up included), not 11,001 slots
+    resets = int(rows_of(tmp_path / "r")[-1]["env_episode"]) + 1
+    assert frames.shape[0] == res.global_step + resets < 200

@@ -108,3 +108,65 @@ def test_bench_replay_json():
     assert data["bytes"] < 0.2 * data["naive_float32_bytes"]
     assert data["rss_delta_bytes"] > 0.5 * data["bytes"]  # the pages are really written
     assert data["sample_transitions_per_s"] > 0 and "machine" in data and "versions" in data
+
+
+def one_line_error(res) -> str:
+    """The CLI error style: exit 2 and exactly one line ``error: ...``, no traceback."""
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in res.output, res.output
+    return lines[0]
+
+
+def test_train_out_must_be_a_run_directory(tmp_path):
+    f = tmp_path / "notes.txt"
+    f.write_text("mine")
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(f), *TINY]))
+    assert "is a file" in msg and f.read_text() == "mine"
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "a.jpg").write_bytes(b"x")
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(folder), "--episodes", "1", *TINY]))
+    assert "not a training run" in msg and "--force" in msg and sorted(p.name for p in folder.iterdir()) == ["a.jpg"]
+    ok = runner.invoke(app, ["train", "--out", str(folder), "--episodes", "1", "--force", *TINY])
+    assert ok.exit_code == 0, ok.output
+    assert (folder / "a.jpg").read_bytes() == b"x" and (folder / "model.pt").is_file()
+
+
+def test_resume_reads_the_config_clearly_and_refuses_conflicts(tmp_path):
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", "--checkpoint-every", "1",
+                               *TINY]).exit_code == 0
+    for flag in (["--set", "learning_rate=0.1"], ["--algo", "ddpg"], ["--preset", "tuned"], ["--encoder", "lstm"],
+                 ["--input", "rgb"], ["--env-set", "width=16"]):
+        msg = one_line_error(runner.invoke(app, ["train", "--out", str(out), "--resume", *flag]))
+        assert flag[0] in msg and "ignored" in msg
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "1"]))
+    assert "--episodes 1 is below the 2 episodes" in msg
+    cfg = out / "config.json"
+    good = cfg.read_text()
+    cfg.write_text("{}")
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(out), "--resume", "--no-progress"]))
+    assert str(cfg) in msg and "corrupt" in msg
+    cfg.write_text(good[: len(good) // 2])
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(out), "--resume", "--no-progress"]))
+    assert str(cfg) in msg and "corrupt" in msg
+
+
+def test_set_values_are_type_checked_against_the_field(tmp_path):
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY,
+                                             "--set", "learning_rate=abc"]))
+    assert "DQNConfig.learning_rate must be a number, got 'abc'" in msg
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY,
+                                             "--set", "network.fc_dims=wide"]))
+    assert "NetworkConfig.fc_dims" in msg
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY, "--set", "lr"]))
+    assert "KEY=VALUE" in msg
+    assert not (tmp_path / "x").exists()
+
+
+def test_warm_up_shows_progress(tmp_path):
+    args = [a for a in TINY if a != "--no-progress"]
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "r"), "--episodes", "1", *args])
+    assert res.exit_code == 0, res.output
+    assert "warm-up (20 random steps)" in res.output

@@ -1,0 +1,76 @@
+"""Model files and checkpoints load without running code (torch.load(weights_only=True))."""
+
+import os
+
+import pytest
+import torch
+
+from ldvrl_bench.agents.checkpoint import latest_checkpoint, read_checkpoint
+from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+from ldvrl_bench.agents.model_io import load_model, load_torch_file, make_agent, save_model
+from ldvrl_bench.agents.networks import NetworkConfig
+from ldvrl_bench.agents.replay import ReplayBuffer
+from ldvrl_bench.agents.training import RunConfig, train
+from ldvrl_runtime.frames import FrameSpec
+
+SPEC = FrameSpec(width=32, height=32, n_frames=2)
+TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 10, "success_steps": 8}
+
+
+class Payload:
+    """Unpickling this creates a file: proof that code ran."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_model_file_with_a_reduce_payload_is_refused_not_executed(tmp_path):
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "model.pt"
+    torch.save({"algo": "dqn", "policy": {"q": Payload(str(marker))}}, bad)
+    with pytest.raises(ValueError, match=r"model\.pt.*refused"):
+        load_model(bad)
+    assert not marker.exists()
+
+
+def test_a_checkpoint_with_a_reduce_payload_is_refused_not_executed(tmp_path):
+    rc = RunConfig(algo="dqn", episodes=1, seed=0, env="toy", env_kwargs=TINY_ENV, tensorboard=False)
+    cfg = DQNConfig(learning_starts=10, buffer_size=50, batch_size=4, network=NetworkConfig(fc_dims=(8,)))
+    train(rc, cfg, tmp_path / "r", progress=False)
+    ck = latest_checkpoint(tmp_path / "r" / "checkpoints")
+    marker = tmp_path / "pwned"
+    state = ck / "state.pt"
+    torch.save({"loop": Payload(str(marker)), "rng": {}}, state)
+    # keep the manifest's size check satisfied: the payload must reach the unpickler
+    import json
+
+    m = json.loads((ck / "manifest.json").read_text())
+    m["files"]["state.pt"] = os.path.getsize(state)
+    (ck / "manifest.json").write_text(json.dumps(m))
+    agent = make_agent("dqn", cfg, SPEC)
+    with pytest.raises(ValueError, match=r"state\.pt.*refused"):
+        read_checkpoint(latest_checkpoint(tmp_path / "r" / "checkpoints"), agent, ReplayBuffer(50, SPEC))
+    assert not marker.exists()
+
+
+def test_model_round_trip_and_clear_errors(tmp_path):
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    p = tmp_path / "m.pt"
+    save_model(p, agent, RunConfig(env="toy"), SPEC, episode=3, env_config={"width": 32})
+    back, rec = load_model(p)
+    assert rec["episode"] == 3 and rec["env_config"] == {"width": 32} and back.spec == SPEC
+    for a, b in zip(agent.q.parameters(), back.q.parameters(), strict=True):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="missing"):
+        load_torch_file(tmp_path / "nothing.pt")
+    p.write_bytes(p.read_bytes()[:200])
+    with pytest.raises(ValueError, match="corrupt or truncated"):
+        load_model(p)
+    torch.save({"algo": "dqn"}, p)
+    with pytest.raises(ValueError, match="not an ldvrl-bench model"):
+        load_model(p)
+    with pytest.raises(ValueError, match="DQNConfig"):
+        make_agent("ddpg", DQNConfig(), SPEC)
