@@ -76,7 +76,7 @@ class EpisodeStep:
 
 
 def run_episode(env: EpisodeEnv, policy: Callable[[Observation], int], seed: int, *,
-                on_reset: Callable[[Observation], None] | None = None,
+                on_reset: Callable[[Observation], object] | None = None,
                 on_step: Callable[[EpisodeStep], bool | None] | None = None) -> dict[str, Any]:
     """Play one episode from ``env.reset(seed=seed)`` (the policy is *not* reset: callers decide).
 

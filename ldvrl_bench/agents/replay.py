@@ -33,7 +33,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -316,7 +316,7 @@ def _read_npy_into(path: Path, out: np.ndarray) -> int:
             raise ValueError(f"replay checkpoint file {path} holds {dtype} {tuple(shape)}, "
                              f"expected {out.dtype} (<= {len(out)}, *{out.shape[1:]})")
         rows = int(shape[0])
-        view = memoryview(out[:rows]).cast("B")
+        view = memoryview(cast(Any, out[:rows])).cast("B")  # numpy's stubs do not declare the buffer protocol
         got = fh.readinto(view)
         if got != view.nbytes:
             raise ValueError(f"replay checkpoint file is corrupt or truncated: {path} "

@@ -94,8 +94,8 @@ class ToyTrackingEnv(gym.Env[dict[str, np.ndarray], int]):
         if obs_mode in ("rgb", "depth+rgb"):
             obs_spaces["rgb_frames"] = spaces.Box(0, 255, shape=(n_frames, height, width, 3), dtype=np.uint8)
         self._keys = set(obs_spaces)
-        self.observation_space = spaces.Dict(obs_spaces)
-        self.action_space = spaces.Discrete(N_ACTIONS)
+        self.observation_space = spaces.Dict(obs_spaces)  # type: ignore[assignment]
+        self.action_space = spaces.Discrete(N_ACTIONS)  # type: ignore[assignment]
         self._history: list[tuple[float, bool]] = []
 
     # ---------------------------------------------------------------------------------- rendering

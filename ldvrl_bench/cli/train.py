@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 
-from ldvrl_bench.agents.common import OffPolicyConfig
+if TYPE_CHECKING:
+    from ldvrl_bench.agents.model_io import AgentConfig
+
+ConfigT = TypeVar("ConfigT", bound="AgentConfig")
 
 
 def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
@@ -26,7 +29,7 @@ def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
     return out
 
 
-def apply_agent_overrides(cfg: OffPolicyConfig, overrides: dict[str, Any]) -> OffPolicyConfig:
+def apply_agent_overrides(cfg: ConfigT, overrides: dict[str, Any]) -> ConfigT:
     """``cfg`` with ``--set`` overrides (``field`` or ``network.field``), each type-checked against its field."""
     from ldvrl_bench.agents.networks import NetworkConfig
     from ldvrl_runtime.configs import check_value
@@ -96,7 +99,7 @@ def train(
     from ldvrl_bench.agents.training import RunConfig, read_run_record, saved_configs
     from ldvrl_bench.agents.training import train as run_training
 
-    cfg: OffPolicyConfig
+    cfg: AgentConfig
     if resume:
         given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
                  "--env": env, "--env-set": env_set or None, "--set": agent_set or None, "--precision": precision,
