@@ -50,3 +50,22 @@ def info(
                "visible_frames": int(s.visible.sum()), "target_ids": np.unique(s.target_ids).tolist(),
                "mean_box_height_px": float(np.mean(vis[:, 3] - vis[:, 1])) if len(vis) else None, "meta": s.meta}
     typer.echo(json.dumps(summary, indent=2, default=str))
+
+
+@dataset_app.command("episodes")
+def episodes(
+    model: str = typer.Option(..., help="The recorder: a DQN .pt file (weights/dqn-depth-stack.pt) or 'servo'."),
+    out: Path = typer.Option(..., help="Destination .npz (the runtime's recording format)."),
+    n_episodes: int = typer.Option(2, "--episodes", min=1, help="Episodes to record."),
+    seed: int = typer.Option(0, min=0, help="Evaluation seed: episode i uses evaluate's env seed for (seed, i)."),
+    rgb: bool = typer.Option(False, "--rgb", help="Also store the RGB frames (about 3x the size)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Record full 5-frame observations, boxes, actions (and a DQN's Q-values) for `ldvrl-run --source FILE`."""
+    from ldvrl_bench.data.episodes import record_episodes
+
+    res = record_episodes(model, out, episodes=n_episodes, seed=seed, rgb=rgb, force=force, progress=progress)
+    outcomes = ", ".join(f"{e['env_seed']}:{e['outcome']}" for e in res["episodes"])
+    typer.echo(f"wrote {res['path']} ({res['bytes']} bytes): {res['decisions']} decisions in "
+               f"{len(res['episodes'])} episode(s) [{outcomes}]")

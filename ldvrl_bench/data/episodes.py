@@ -45,9 +45,10 @@ def _recorder(model: str) -> tuple[Callable[[dict[str, np.ndarray]], int], Calla
         raise ValueError(f"{path} is a {rec.get('algo')!r} model; episode recordings take a DQN (its Q-values "
                          f"are recorded) or 'servo'")
     env_config = rec.get("env_config") or (rec.get("run_config") or {}).get("env_kwargs") or {}
+    observed = agent.policy()  # THE preprocessing in front of the torch Q-network
 
     def q_of(obs: dict[str, np.ndarray]) -> np.ndarray:
-        return np.asarray(agent.q_values(obs), dtype=np.float32)
+        return np.asarray(observed.q_values_of(obs), dtype=np.float32)
 
     def act(obs: dict[str, np.ndarray]) -> int:
         return int(np.argmax(q_of(obs)))
@@ -83,7 +84,7 @@ def record_episodes(model: str, out: str | os.PathLike[str], *, episodes: int = 
     act, q_of, env_config, recorder = _recorder(model)
     env = TrackingEnv(config=EnvConfig.from_dict(env_config), obs_mode="full")
     spec = env.frame_spec
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("depth_codes", "boxes", "target_mask", "actions", "episode",
+    rows: dict[str, list[Any]] = {k: [] for k in ("depth_codes", "boxes", "target_mask", "actions", "episode",
                                                            "step", "q_values", "rgb")}
     episode_info: list[dict[str, Any]] = []
     bar = None

@@ -81,3 +81,45 @@ def test_the_blocker_really_blocks():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert "blocked: torch is blocked" in res.stdout
+
+
+RUN_CHILD = textwrap.dedent("""
+    import importlib.abc, json, sys
+
+    BLOCKED = {blocked!r}
+    attempts = []
+
+    class Block(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in BLOCKED:
+                attempts.append(name)
+                raise ImportError(f"{{name}} is blocked: the runtime must not need it")
+            return None
+
+    sys.meta_path.insert(0, Block())
+    sys.argv = ["ldvrl-run", "--model", {model!r}, "--source", {rec!r}, "--json", "--no-progress"]
+    from ldvrl_runtime.cli import main
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code
+    loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED)
+    print(json.dumps({{"exit": code, "loaded": loaded, "attempts": attempts}}), file=sys.stderr)
+""")
+
+
+def test_ldvrl_run_replays_a_recording_without_torch_pybullet_gymnasium_or_the_toolkit(tmp_path):
+    from policy_models import write_policy
+    from run_fixtures import known_recording
+
+    model = write_policy(tmp_path / "p.onnx")
+    rec = known_recording(tmp_path / "rec.npz")
+    code = RUN_CHILD.format(blocked=BLOCKED, model=str(model), rec=str(rec))
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    child = json.loads(res.stderr.strip().splitlines()[-1])
+    assert child["exit"] == 0, res.stderr
+    assert child["loaded"] == []
+    assert not [a for a in child["attempts"] if a.split(".")[0] in ("ldvrl_bench", "pybullet", "gymnasium")]
+    out = json.loads(res.stdout)
+    assert out["agreement"] == 0.75 and out["episodes"] == 2 and out["stages"]["infer"]["n"] == 4
