@@ -11,7 +11,9 @@ One file holds, for ``N`` consecutive simulator steps, the newest frame of each 
 * ``meta``: a JSON string (seed, frame count, policy, simulator config, versions).
 
 The zip is written with fixed timestamps, so the same seed gives the same bytes.
-``ldvrl-bench dataset record --out datasets/sim_sample.npz --frames 96 --seed 0`` regenerates it.
+``ldvrl-bench dataset record --out datasets/sim_sample.npz --frames 96 --seed 0`` regenerates it. The shipped
+copy is found through ``ldvrl_runtime.paths.datasets_dir()`` (the checkout's ``datasets/``, or the installed
+package data), so the benchmarks' default works from any directory.
 """
 
 from __future__ import annotations
@@ -26,15 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from ldvrl_runtime.detectors.darknet_cfg import GIT_LFS_MAGIC
-from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, dequantize_depth, quantize_depth
+from ldvrl_runtime import paths
+from ldvrl_runtime.detectors.model_files import check_not_pointer, regenerate_command
+from ldvrl_runtime.fileio import atomic_open
+from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, FRAME_KINDS, dequantize_depth, quantize_depth
 from ldvrl_runtime.provenance import versions
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SAMPLE = REPO_ROOT / "datasets" / "sim_sample.npz"
+#: File name of the shipped sample in ``paths.datasets_dir()``.
+SAMPLE_NAME = "sim_sample.npz"
 DEFAULT_FRAMES = 96
 DEFAULT_SEED = 0
-RECORD_COMMAND = "ldvrl-bench dataset record --out {out} --frames 96 --seed 0"
 FORMAT = "ldvrl-bench detection sample v1"
 
 
@@ -62,16 +65,21 @@ class FrameSample:
         return int(self.seg.shape[0])
 
     def frames(self, input_kind: str) -> list[np.ndarray]:
-        """The frames of one kind (``"depth"``, ``"rgb"`` or ``"segmentation"``) as a list."""
-        src = {"depth": self.depth_m, "rgb": self.rgb, "segmentation": self.seg}.get(input_kind)
-        if src is None:
-            raise ValueError(f"input kind must be depth, rgb or segmentation, got {input_kind!r}")
+        """The frames of one kind (one of ``ldvrl_runtime.frames.FRAME_KINDS``) as a list."""
+        if input_kind not in FRAME_KINDS:
+            raise ValueError(f"input kind must be one of {FRAME_KINDS}, got {input_kind!r}")
+        src = dict(zip(FRAME_KINDS, (self.depth_m, self.rgb, self.seg), strict=True))[input_kind]
         return [np.ascontiguousarray(f) for f in src]
 
     @property
     def visible(self) -> np.ndarray:
         """(N,) bool: the target is visible in frame i."""
         return self.boxes[:, 2] > self.boxes[:, 0]
+
+
+def default_sample() -> Path:
+    """The shipped sample: ``ldvrl_runtime.paths.datasets_dir() / "sim_sample.npz"``."""
+    return paths.datasets_dir() / SAMPLE_NAME
 
 
 def save_sample(path: str | os.PathLike[str], *, depth_m: np.ndarray, rgb: np.ndarray, seg: np.ndarray,
@@ -105,8 +113,8 @@ def save_sample(path: str | os.PathLike[str], *, depth_m: np.ndarray, rgb: np.nd
     _check_arrays(arrays, str(path))
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as zf:
+    with atomic_open(p, "wb") as fh, zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED,
+                                                      compresslevel=9) as zf:
         for key in sorted(arrays):
             buf = io.BytesIO()
             arr = np.asarray(arrays[key])  # not ascontiguousarray: it would turn 0-d scalars into 1-d
@@ -115,7 +123,6 @@ def save_sample(path: str | os.PathLike[str], *, depth_m: np.ndarray, rgb: np.nd
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, buf.getvalue(), compresslevel=9)
-    os.replace(tmp, p)
     return p
 
 
@@ -132,11 +139,11 @@ def _check_arrays(a: dict[str, np.ndarray], source: str) -> None:
         raise ValueError(f"{source}: the sample has no frames")
 
 
-def load_sample(path: str | os.PathLike[str] = DEFAULT_SAMPLE) -> FrameSample:
+def load_sample(path: str | os.PathLike[str] | None = None) -> FrameSample:
     """Read a recorded sample.
 
     Args:
-        path: the ``.npz`` (default ``datasets/sim_sample.npz``).
+        path: the ``.npz`` (default: the shipped one, ``default_sample()``).
 
     Returns:
         The FrameSample (depth dequantised to metres).
@@ -145,13 +152,11 @@ def load_sample(path: str | os.PathLike[str] = DEFAULT_SAMPLE) -> FrameSample:
         FileNotFoundError: no such file (the message names the command that records it).
         ValueError: a git-LFS pointer, or not a sample file.
     """
-    p = Path(path)
-    hint = RECORD_COMMAND.format(out=p)
+    p = Path(path) if path is not None else default_sample()
+    hint = regenerate_command("sample", path=p)
+    check_not_pointer(p, "a frame sample", hint)
     if not p.is_file():
         raise FileNotFoundError(f"frame sample not found: {p}; record it with `{hint}`")
-    with open(p, "rb") as fh:
-        if fh.read(64).startswith(GIT_LFS_MAGIC):
-            raise ValueError(f"{p} is a git-LFS pointer, not a sample: run `git lfs pull` or `{hint}`")
     try:
         with np.load(p, allow_pickle=False) as z:
             a = {k: z[k] for k in z.files}
@@ -191,7 +196,11 @@ def record_sample(out: str | os.PathLike[str], *, frames: int = DEFAULT_FRAMES, 
     config = EnvConfig()
     env = TrackingEnv(obs_mode="full", config=config)
     act = make_policy(policy, seed=seed, env=env)
-    depth, rgb, seg, boxes, ids = [], [], [], [], []
+    depth: list[np.ndarray] = []
+    rgb: list[np.ndarray] = []
+    seg: list[np.ndarray] = []
+    boxes: list[np.ndarray] = []
+    ids: list[int] = []
 
     def record(step: EpisodeStep) -> bool:
         depth.append(step.obs["depth_frames"][-1])

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from ldvrl_runtime.cli_errors import UsageError
+
 dataset_app = typer.Typer(no_args_is_help=True, help="Recorded simulator frames (depth, RGB, seg, box).")
 
 
@@ -17,15 +19,14 @@ def record(
     frames: int = typer.Option(96, min=1, help="Frames to record (one per simulator step)."),
     seed: int = typer.Option(0, min=0, help="env.reset seed of the first episode (then seed+1...)."),
     policy: str = typer.Option("servo", help="servo (keeps the target in view) or random."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Fly the simulator with a reference policy and record the newest frame of each observation."""
     from ldvrl_bench.bench.frames_sample import load_sample, record_sample
 
-    try:
-        path = record_sample(out, frames=frames, seed=seed, policy=policy)
-    except (ValueError, FileNotFoundError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(code=2) from None
+    if out.exists() and not force:
+        raise ValueError(f"{out} exists; pass --force to replace it")
+    path = record_sample(out, frames=frames, seed=seed, policy=policy)
     s = load_sample(path)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes): {len(s)} frames, target visible in "
                f"{int(s.visible.sum())}, {s.meta.get('episodes')} episode(s)")
@@ -33,18 +34,16 @@ def record(
 
 @dataset_app.command("info")
 def info(
-    path: Path | None = typer.Argument(None, help="A recorded sample (default: datasets/sim_sample.npz)."),
+    path: Path | None = typer.Argument(None, help="A recorded sample (default: the shipped datasets/sim_sample.npz)."),
 ) -> None:
     """Print a recorded sample's shapes, visibility and metadata."""
-    from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE, load_sample
+    from ldvrl_bench.bench.frames_sample import default_sample, load_sample
 
-    path = path or DEFAULT_SAMPLE
-
+    path = path or default_sample()
     try:
         s = load_sample(path)
-    except (ValueError, FileNotFoundError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(code=2) from None
+    except FileNotFoundError as exc:  # the file the user named: a usage error (exit 2)
+        raise UsageError(str(exc)) from None
     vis = s.boxes[s.visible]
     summary = {"file": str(path), "frames": len(s), "shape": list(s.seg.shape[1:]),
                "visible_frames": int(s.visible.sum()), "target_ids": np.unique(s.target_ids).tolist(),

@@ -26,7 +26,7 @@ def detect(
     spin: bool = typer.Option(False, help="ORT worker threads spin while idle."),
     winograd: bool = typer.Option(True, help="OpenCV DNN Winograd convolutions."),
     conf: float = typer.Option(0.25, help="Detection confidence threshold."),
-    sample: Path | None = typer.Option(None, help="Recorded frames (default: the repository's "
+    sample: Path | None = typer.Option(None, help="Recorded frames (default: the shipped "
                                                   "datasets/sim_sample.npz; ldvrl-bench dataset record)."),
     frames: int | None = typer.Option(None, min=1, help="Use only the first N frames of the sample."),
     warmup: int = typer.Option(10, min=1, help="Untimed calls first (the first call is never timed)."),
@@ -50,20 +50,14 @@ def detect(
     Warm-up calls are discarded, the thread count is fixed and reported, and every timed call is kept in
     the JSON output. Weights are seeded and untrained (latency does not depend on their values).
     """
-    from ldvrl_bench.bench.detect import (
-        DetectConfig,
-        Timing,
-        detect_record,
-        parity_report,
-        run_compare,
-        run_detect,
-        usable_cpus,
-    )
-    from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE
-    from ldvrl_runtime.detectors.darknet_cfg import parse_size
-    from ldvrl_runtime.provenance import result_record, write_json_atomic
+    from ldvrl_bench.bench.detect import DetectConfig, Timing, detect_record, parity_report, run_compare, run_detect
+    from ldvrl_bench.bench.frames_sample import default_sample
+    from ldvrl_runtime.cli_errors import UsageError
+    from ldvrl_runtime.detectors.yolo_layout import parse_size
+    from ldvrl_runtime.fileio import write_json_atomic
+    from ldvrl_runtime.provenance import result_record, usable_cpus
 
-    sample = sample or DEFAULT_SAMPLE
+    sample = sample or default_sample()
     try:
         timing = Timing(warmup=warmup, min_runs=min_runs, min_time_s=min_time, max_runs=max(max_runs, min_runs))
         n_threads = threads or usable_cpus()
@@ -80,7 +74,7 @@ def detect(
             if as_json:
                 typer.echo(json.dumps(record["results"]["ratios"], indent=2))
             return
-        config = DetectConfig(method=method, input=input_kind, size=parse_size(size), backend=backend,
+        config = DetectConfig(method=method, input_kind=input_kind, size=parse_size(size), backend=backend,
                               threads=n_threads, classes=classes, seed=seed, cfg=str(cfg) if cfg else None,
                               weights=str(weights) if weights else None, onnx=str(onnx) if onnx else None,
                               graph_optimization_level=graph_opt, allow_spinning=spin, winograd=winograd,
@@ -93,9 +87,8 @@ def detect(
             typer.echo(json.dumps(rec if as_json else rep, indent=2, default=str))
             return
         row = run_detect(config, timing)
-    except (ValueError, FileNotFoundError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(code=2) from None
+    except FileNotFoundError as exc:  # a file the user named (or the shipped sample) is missing: usage, exit 2
+        raise UsageError(str(exc)) from None
     record = detect_record(config, row)
     if out is not None:
         write_json_atomic(out, record)

@@ -2,18 +2,30 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
+from ldvrl_runtime.cli_errors import CommandFailure, UsageError
+from ldvrl_runtime.detectors.model_files import regenerate_command
+
 weights_app = typer.Typer(no_args_is_help=True,
-                          help="YOLO model files: cfgs, seeded (untrained) darknet weights, ONNX export.")
+                          help="Model files: the shipped ones, YOLO cfgs, seeded (untrained) darknet weights, ONNX "
+                               "export.")
+#: The YOLO architectures of the shipped cfgs.
+ARCHITECTURES = ("yolov4-tiny", "yolov4")
 
 
-def _fail(exc: Exception) -> typer.Exit:
-    typer.echo(f"error: {exc}", err=True)
-    return typer.Exit(code=2)
+@contextlib.contextmanager
+def _named_files() -> Iterator[None]:
+    """A missing file the user named is a usage error (exit 2), not a failure of the command."""
+    try:
+        yield
+    except FileNotFoundError as exc:
+        raise UsageError(str(exc)) from None
 
 
 @weights_app.command("init")
@@ -31,13 +43,11 @@ def init(
     from ldvrl_bench.yolo.files import init_weights_file
     from ldvrl_runtime.detectors.model_files import read_sidecar
 
-    try:
-        side = read_sidecar(out) if out.exists() else None
-        if side and side.get("trained") and not force:
-            raise ValueError(f"{out} holds trained weights (its sidecar says so); pass --force to overwrite")
+    side = read_sidecar(out) if out.exists() else None
+    if side and side.get("trained") and not force:
+        raise ValueError(f"{out} holds trained weights (its sidecar says so); pass --force to overwrite")
+    with _named_files():
         path = init_weights_file(cfg, seed, out)
-    except (ValueError, FileNotFoundError) as exc:
-        raise _fail(exc) from None
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes, seed {seed}, untrained) and {path.name}.manifest.json")
 
 
@@ -60,9 +70,8 @@ def cfgs(
         stale = [n for n in [*fresh, "manifest.json"]
                  if not (out / n).is_file() or (out / n).read_bytes() != (Path(tmp) / n).read_bytes()]
     if stale:
-        typer.echo(f"error: {out} is stale: {', '.join(stale)} differ; run `ldvrl-bench weights cfgs --out {out}`",
-                   err=True)
-        raise typer.Exit(code=1)
+        raise CommandFailure(f"{out} is stale: {', '.join(stale)} differ; run "
+                             f"`{regenerate_command('cfgs', folder=out)}`")
     typer.echo(f"{out}: {len(fresh)} cfgs and manifest.json are up to date")
 
 
@@ -76,15 +85,13 @@ def export_onnx_cmd(
 ) -> None:
     """Export darknet cfg + weights to ONNX (opset 18), raw head outputs, cfg embedded in the metadata."""
     from ldvrl_bench.yolo.files import export_onnx_file
-    from ldvrl_runtime.detectors.darknet_cfg import parse_size
+    from ldvrl_runtime.detectors.yolo_layout import parse_size
 
-    try:
-        wh = parse_size(size) if size else None
-        if wh and dynamic_size:
-            raise ValueError("--size and --dynamic-size are exclusive")
+    wh = parse_size(size) if size else None
+    if wh and dynamic_size:
+        raise ValueError("--size and --dynamic-size are exclusive")
+    with _named_files():
         path = export_onnx_file(cfg, weights, out, size=wh, dynamic_size=dynamic_size)
-    except (ValueError, FileNotFoundError) as exc:
-        raise _fail(exc) from None
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes)")
 
 
@@ -97,7 +104,7 @@ def verify(
     from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_weights_file
     from ldvrl_runtime.detectors.model_files import verify_model_file
 
-    try:
+    with _named_files():
         if path.suffix == ".onnx":
             from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 
@@ -110,12 +117,10 @@ def verify(
                 raise ValueError("--cfg is required to verify a .weights file")
             c = DarknetCfg.from_file(cfg)
             header = check_weights_file(path, c)
-            check = verify_model_file(path, f"ldvrl-bench weights init --cfg {cfg} --seed 0 --out {path}")
+            check = verify_model_file(path, regenerate_command("weights", cfg=cfg, path=path))
             info = {"file": str(path), "kind": "darknet-weights", "cfg": str(cfg), "param_count": c.param_count,
                     "header": f"{header.major}.{header.minor}.{header.revision}", "seen": header.seen,
                     "sha256": check["sha256"], "sidecar": check["sidecar"] is not None, "trained": check["trained"]}
-    except (ValueError, FileNotFoundError) as exc:
-        raise _fail(exc) from None
     typer.echo(json.dumps(info, indent=2))
 
 
@@ -126,11 +131,38 @@ def ensure(
     input_kind: str = typer.Option("rgb", "--input", help="depth or rgb."),
     seed: int = typer.Option(0, min=0, help="Weights seed."),
 ) -> None:
-    """Generate (if missing or stale) seeded weights + ONNX for a shipped cfg in weights/generated/."""
+    """Generate (if missing or stale) seeded weights + ONNX for a shipped cfg in the cache (see `weights shipped`)."""
     from ldvrl_bench.yolo.files import ensure_model
 
-    try:
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"--arch must be one of {', '.join(ARCHITECTURES)}, got {arch!r}")
+    with _named_files():
         files = ensure_model(arch, classes, input_kind, seed=seed)
-    except (ValueError, FileNotFoundError) as exc:
-        raise _fail(exc) from None
     typer.echo(json.dumps({"cfg": str(files.cfg), "weights": str(files.weights), "onnx": str(files.onnx)}, indent=2))
+
+
+@weights_app.command("shipped")
+def shipped(
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of lines."),
+) -> None:
+    """List the shipped model files (cfgs, the trained DQN, manifest.json) and where they are, and the cache.
+
+    From a source checkout they are its weights/ folder; from an installed package, the copy the wheel
+    installed (<prefix>/share/ldvrl-bench/weights). Generated files (seeded YOLO weights, ONNX exports) go to
+    the cache: $LDVRL_CACHE_DIR, else $XDG_CACHE_HOME/ldvrl-bench, else ~/.cache/ldvrl-bench.
+    """
+    from ldvrl_runtime import paths
+
+    folder = paths.weights_dir()
+    if not folder.is_dir():
+        raise CommandFailure(f"the shipped weights folder {folder} does not exist (a broken install?)")
+    files = {p.name: str(p) for p in sorted(folder.iterdir()) if p.is_file()}
+    if as_json:
+        typer.echo(json.dumps({"weights_dir": str(folder), "datasets_dir": str(paths.datasets_dir()),
+                               "cache_dir": str(paths.cache_dir()), "files": files}, indent=2))
+        return
+    typer.echo(f"shipped: {folder}")
+    for path in files.values():
+        typer.echo(f"  {path}")
+    typer.echo(f"datasets: {paths.datasets_dir()}")
+    typer.echo(f"cache (generated files): {paths.cache_dir()}")

@@ -18,12 +18,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_net_size
+from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import update_dir_manifest
+from ldvrl_runtime.detectors.registry import SHIPPED_CLASSES, shipped_cfg_name
+from ldvrl_runtime.detectors.yolo_layout import check_net_size
+from ldvrl_runtime.frames import INPUT_KINDS
 
 ARCHITECTURES = ("yolov4-tiny", "yolov4")
-CLASS_COUNTS = (1, 80)
-INPUT_KINDS = {"depth": 1, "rgb": 3}
+CLASS_COUNTS = SHIPPED_CLASSES
+#: Network input channels per frame kind.
+CHANNELS = dict(zip(INPUT_KINDS, (1, 3), strict=True))
 DEFAULT_SIZE = (128, 96)  # a 128x72 frame padded to the next multiple of 32
 TINY_ANCHORS = "10,14,  23,27,  37,58,  81,82,  135,169,  344,319"
 V4_ANCHORS = "12, 16, 19, 36, 40, 28, 36, 75, 76, 55, 72, 146, 142, 110, 192, 243, 459, 401"
@@ -304,13 +308,6 @@ def cfg_text(arch: str, *, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_S
     return makers[arch](width=width, height=height, channels=channels, classes=classes)
 
 
-def shipped_cfg_name(arch: str, classes: int, input_kind: str) -> str:
-    """File name of a shipped cfg, e.g. ``yolov4-tiny-1cls-depth.cfg``."""
-    if input_kind not in INPUT_KINDS:
-        raise ValueError(f"input_kind must be one of {sorted(INPUT_KINDS)}, got {input_kind!r}")
-    return f"{arch}-{classes}cls-{input_kind}.cfg"
-
-
 def write_shipped_cfgs(out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Write the 8 shipped cfgs (2 architectures x 1/80 classes x depth/RGB) and ``manifest.json``.
 
@@ -325,7 +322,7 @@ def write_shipped_cfgs(out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     written: dict[str, Path] = {}
     for arch in ARCHITECTURES:
         for classes in CLASS_COUNTS:
-            for kind, channels in INPUT_KINDS.items():
+            for kind, channels in CHANNELS.items():
                 name = shipped_cfg_name(arch, classes, kind)
                 text = cfg_text(arch, channels=channels, classes=classes)
                 DarknetCfg(text, source=name)  # never ship a cfg our own parser rejects

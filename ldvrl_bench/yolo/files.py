@@ -1,38 +1,35 @@
 """Generated model files: seeded weights and ONNX exports, each with its sidecar manifest.
 
-Shipped in git: the cfgs and ``weights/manifest.json``. Generated on demand (git-ignored, under
-``weights/generated/``): seeded weights (YOLOv4's are ~250 MB) and their ONNX exports. The benchmarks
-call ``ensure_model`` which reuses a file when its sidecar says it was made from the same cfg (by
-sha256) and seed, and regenerates it otherwise.
+Shipped (``ldvrl_runtime.paths.weights_dir()``): the cfgs and ``weights/manifest.json``. Generated on demand
+into THE cache (``ldvrl_runtime.paths.yolo_cache_dir()``: ``$LDVRL_CACHE_DIR/yolo``, by default
+``~/.cache/ldvrl-bench/yolo``), never into the source tree: seeded weights (YOLOv4's are ~250 MB) and their
+ONNX exports. The benchmarks call ``ensure_model`` which reuses a file when its sidecar says it was made
+from the same cfg (by sha256) and seed, and regenerates it otherwise.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ldvrl_bench.yolo.cfgs import shipped_cfg_name
 from ldvrl_bench.yolo.onnx_export import OPSET, export_onnx
 from ldvrl_bench.yolo.weights_io import DEFAULT_VERSION, init_params, write_darknet_weights
+from ldvrl_runtime import paths
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file, sidecar_path
-from ldvrl_runtime.provenance import write_json_atomic
+from ldvrl_runtime.detectors.registry import generated_model_paths, shipped_cfg_name
+from ldvrl_runtime.fileio import write_json_atomic
 
-#: Repository root (the toolkit is installed editable from it).
-REPO_ROOT = Path(__file__).resolve().parents[2]
-#: Where the shipped cfgs live (override with LDVRL_WEIGHTS_DIR).
-WEIGHTS_DIR = Path(os.environ.get("LDVRL_WEIGHTS_DIR", REPO_ROOT / "weights"))
-#: Where generated weights/ONNX go (git-ignored).
-GENERATED_DIR = WEIGHTS_DIR / "generated"
 INIT_SCHEME = "ldvrl_bench.yolo.weights_io.init_params v1 (He kernels, zero-init residual BN, small heads)"
 
 
 def _rel(p: Path) -> str:
+    """A path for a sidecar: relative to the checkout when inside it (stable across clones), else absolute."""
+    root = paths.checkout_root()
     try:
-        return str(p.resolve().relative_to(REPO_ROOT))
+        return str(p.resolve().relative_to(root)) if root is not None else str(p.resolve())
     except ValueError:
         return str(p)
 
@@ -148,27 +145,19 @@ def ensure_model(arch: str, classes: int, input_kind: str, *, seed: int = 0,
         input_kind: ``"depth"`` or ``"rgb"`` (ignored when ``cfg_path`` is given).
         seed: weights seed.
         cfg_path: use this cfg instead of a shipped one.
-        out_dir: where to put generated files (default ``weights/generated``).
+        out_dir: where to put generated files (default ``ldvrl_runtime.paths.yolo_cache_dir()``).
         onnx: also export the ONNX model (dynamic input size).
 
     Returns:
         The ModelFiles.
     """
-    cfg = Path(cfg_path) if cfg_path is not None else WEIGHTS_DIR / shipped_cfg_name(arch, classes, input_kind)
+    cfg = Path(cfg_path) if cfg_path is not None else paths.weights_dir() / shipped_cfg_name(arch, classes, input_kind)
     if not cfg.is_file():
         DarknetCfg.from_file(cfg)  # raises the FileNotFoundError naming the command
-    gen = Path(out_dir) if out_dir is not None else GENERATED_DIR
-    stem = f"{cfg.stem}.seed{seed}"
-    weights, onnx_path = gen / f"{stem}.weights", gen / f"{stem}.onnx"
+    weights, onnx_path = generated_model_paths(cfg, seed, None if out_dir is None else Path(out_dir))
     cfg_sha = sha256_file(cfg)
     if not _fresh(weights, cfg_sha, seed):
         init_weights_file(cfg, seed, weights)
     if onnx and not _fresh(onnx_path, cfg_sha, seed):
         export_onnx_file(cfg, weights, onnx_path, dynamic_size=True)
     return ModelFiles(cfg, weights, onnx_path)
-
-
-def describe_sidecar(path: str | os.PathLike[str]) -> str:
-    """The sidecar of ``path`` as pretty JSON (for the CLI)."""
-    side = read_sidecar(path)
-    return json.dumps(side, indent=2) if side is not None else "(no sidecar manifest)"

@@ -19,14 +19,17 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from ldvrl_bench.yolo.weights_io import ConvParams, read_darknet_weights
-from ldvrl_runtime.detectors.darknet_cfg import DARKNET_BN_EPS, DarknetCfg, check_net_size
+from ldvrl_runtime.detectors.darknet_cfg import DARKNET_BN_EPS, DarknetCfg
 from ldvrl_runtime.detectors.onnx_yolo import META_CFG, META_TRAINED, META_WEIGHTS_SHA
+from ldvrl_runtime.detectors.yolo_layout import check_net_size
+from ldvrl_runtime.fileio import write_bytes_atomic
 
 OPSET = 18
 IR_VERSION = 8  # accepted by every onnxruntime >= 1.14
@@ -91,8 +94,10 @@ def build_onnx(cfg: DarknetCfg, params: list[ConvParams], *, size: tuple[int, in
                 "Conv", [prev, const(f"{name}.weight", kernel), const(f"{name}.bias", bias)], [y],
                 name=f"{name}_conv", kernel_shape=[spec.size, spec.size], strides=[spec.stride, spec.stride],
                 pads=[spec.padding] * 4, group=spec.groups))
-            act = {"leaky": ("LeakyRelu", {"alpha": 0.1}), "mish": ("Mish", {}), "relu": ("Relu", {}),
-                   "logistic": ("Sigmoid", {})}.get(spec.activation)
+            acts: dict[str, tuple[str, dict[str, Any]]] = {
+                "leaky": ("LeakyRelu", {"alpha": 0.1}), "mish": ("Mish", {}), "relu": ("Relu", {}),
+                "logistic": ("Sigmoid", {})}
+            act = acts.get(spec.activation)
             if act is not None:
                 nodes.append(helper.make_node(act[0], [y], [name], name=f"{name}_{spec.activation}", **act[1]))
             cur = name
@@ -149,9 +154,9 @@ def build_onnx(cfg: DarknetCfg, params: list[ConvParams], *, size: tuple[int, in
     model.ir_version = IR_VERSION
     meta = {META_CFG: cfg.with_size(w, h) if size is not None else cfg.text}
     meta.update(metadata or {})
-    for k, v in sorted(meta.items()):
+    for key, value in sorted(meta.items()):
         entry = model.metadata_props.add()
-        entry.key, entry.value = k, v
+        entry.key, entry.value = key, value
     onnx.checker.check_model(model)
     return model
 
@@ -182,7 +187,5 @@ def export_onnx(cfg_path: str | os.PathLike[str], weights_path: str | os.PathLik
     model = build_onnx(cfg, params, size=size, dynamic_size=dynamic_size, metadata=meta)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.write_bytes(model.SerializeToString())
-    os.replace(tmp, out)
+    write_bytes_atomic(out, model.SerializeToString())
     return out

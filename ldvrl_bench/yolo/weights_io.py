@@ -31,6 +31,7 @@ from ldvrl_runtime.detectors.darknet_cfg import (
     check_weights_file,
     header_has_uint64_seen,
 )
+from ldvrl_runtime.fileio import atomic_open
 
 #: Header we write: darknet 0.2.5 with a uint64 ``seen`` (what AlexeyAB darknet writes today).
 DEFAULT_VERSION = (0, 2, 5)
@@ -77,7 +78,7 @@ def _check_params(cfg: DarknetCfg, params: list[ConvParams]) -> None:
 
 def write_darknet_weights(path: str | os.PathLike[str], cfg: DarknetCfg, params: list[ConvParams], *,
                           version: tuple[int, int, int] = DEFAULT_VERSION, seen: int = 0) -> Path:
-    """Write a darknet ``.weights`` file (atomically: temp file + rename).
+    """Write a darknet ``.weights`` file atomically (``ldvrl_runtime.fileio``).
 
     Args:
         path: destination.
@@ -96,14 +97,12 @@ def write_darknet_weights(path: str | os.PathLike[str], cfg: DarknetCfg, params:
     major, minor, revision = version
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
+    with atomic_open(p, "wb") as fh:
         fh.write(np.array([major, minor, revision], dtype="<i4").tobytes())
         fh.write(np.array([seen], dtype="<u8" if header_has_uint64_seen(major, minor) else "<u4").tobytes())
         for layer in params:
             for arr in layer.arrays():
                 fh.write(np.ascontiguousarray(arr, dtype="<f4").tobytes())
-    os.replace(tmp, p)
     return p
 
 

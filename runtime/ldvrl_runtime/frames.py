@@ -28,6 +28,11 @@ N_FRAMES = 5
 DEFAULT_MAX_DEPTH_M = 20.0
 #: Encoding of "target not visible" in ``bounding_box``.
 NO_BOX = np.array([-1.0, -1.0, -1.0, -1.0], dtype=np.float32)
+#: THE list of frame kinds a Q-network reads (``FrameSpec.input_kind``, a YOLO detector's input).
+INPUT_KINDS = ("depth", "rgb")
+#: Every frame kind the simulator and the detectors know: the network's kinds plus the segmentation mask
+#: (what the ``seg`` detector reads). ``ldvrl_runtime.detectors.InputKind`` has exactly these values.
+FRAME_KINDS = (*INPUT_KINDS, "segmentation")
 
 
 @dataclass(frozen=True)
@@ -55,8 +60,8 @@ class FrameSpec:
                 raise ValueError(f"FrameSpec.{name} must be an integer >= 1, got {value!r}")
         if not (np.isfinite(self.max_depth_m) and self.max_depth_m > 0):
             raise ValueError(f"FrameSpec.max_depth_m must be positive, got {self.max_depth_m!r}")
-        if self.input_kind not in ("depth", "rgb"):
-            raise ValueError(f"FrameSpec.input_kind must be 'depth' or 'rgb', got {self.input_kind!r}")
+        if self.input_kind not in INPUT_KINDS:
+            raise ValueError(f"FrameSpec.input_kind must be one of {INPUT_KINDS}, got {self.input_kind!r}")
 
     @property
     def channels_per_frame(self) -> int:

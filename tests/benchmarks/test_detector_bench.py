@@ -12,19 +12,19 @@ ratio claims are checked from the medians of this same run by the last test:
   channels, 0.3 % of YOLOv4's multiply-accumulates at 128x96), so the claim checked is "depth is cheaper
   analytically and not measurably slower", with a noise margin from the measured spread.
 
-Weights are seeded and untrained (generated into weights/generated on first use: ~10 s for YOLOv4).
+Weights are seeded and untrained (generated into the cache, ``ldvrl_runtime.paths.yolo_cache_dir()``, on first
+use: ~10 s for YOLOv4).
 """
 
 from __future__ import annotations
 
 import itertools
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ldvrl_bench.bench.detect import DetectConfig, build_detector
-from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE, load_sample
+from ldvrl_bench.bench.detect import DetectConfig, build_row_detector
+from ldvrl_bench.bench.frames_sample import default_sample, load_sample
 
 # One thread: on this shared 2-core machine a second thread did not lower latency for either network or backend
 # (interleaved YOLOv4 128x96: ORT 80.7 vs 82.2 ms, OpenCV 105.5 vs 106.9 ms for 1 vs 2 threads). ORT's workers
@@ -48,16 +48,17 @@ CASES = [
 
 @pytest.fixture(scope="module")
 def sample():
-    if not Path(DEFAULT_SAMPLE).is_file():
-        pytest.fail(f"{DEFAULT_SAMPLE} missing: ldvrl-bench dataset record --out {DEFAULT_SAMPLE}")
-    return load_sample(DEFAULT_SAMPLE)
+    path = default_sample()
+    if not path.is_file():
+        pytest.fail(f"{path} missing: ldvrl-bench dataset record --out {path}")
+    return load_sample(path)
 
 
 @pytest.mark.parametrize("method, kind, backend", CASES, ids=["seg" if c[0] == "seg" else "/".join(c) for c in CASES])
 def test_detect_latency(benchmark, sample, method, kind, backend):
-    cfg = DetectConfig(method=method, input="depth" if kind == "segmentation" else kind, backend=backend,
+    cfg = DetectConfig(method=method, input_kind="depth" if kind == "segmentation" else kind, backend=backend,
                        threads=THREADS)
-    det = build_detector(cfg, sample)
+    det = build_row_detector(cfg, sample)
     frames = sample.frames(det.input_kind.value)
     next_frame = itertools.cycle(frames).__next__
     heavy = method == "yolov4"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE, load_sample, save_sample, synthetic_sample
+from ldvrl_bench.bench.frames_sample import default_sample, load_sample, save_sample, synthetic_sample
 from ldvrl_bench.cli import app
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M
 
@@ -18,8 +18,8 @@ runner = CliRunner()
 def test_record_same_seed_same_bytes_and_info(tmp_path):
     out = tmp_path / "s.npz"
     digests = []
-    for _ in range(2):
-        res = runner.invoke(app, ["dataset", "record", "--out", str(out), "--frames", "6", "--seed", "3"])
+    for force in ([], ["--force"]):
+        res = runner.invoke(app, ["dataset", "record", "--out", str(out), "--frames", "6", "--seed", "3", *force])
         assert res.exit_code == 0, res.output
         digests.append(out.read_bytes())
     assert digests[0] == digests[1]
@@ -60,7 +60,7 @@ def test_load_errors(tmp_path):
 
 
 def test_shipped_sample_is_small_and_complete():
-    assert DEFAULT_SAMPLE.stat().st_size < 3_000_000
-    s = load_sample(DEFAULT_SAMPLE)
+    assert default_sample().stat().st_size < 3_000_000
+    s = load_sample()
     assert len(s) >= 64 and s.visible.mean() > 0.5
     assert s.meta["command"].startswith("ldvrl-bench dataset record")

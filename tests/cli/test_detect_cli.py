@@ -103,7 +103,7 @@ def test_missing_weights_name_the_init_command(tmp_path, sample_path, micro_cfgs
 
 
 def test_run_detect_cycles_frames_and_keeps_every_sample(sample_path, micro_cfgs, tmp_path):
-    cfg = DetectConfig(method="yolov4-tiny", input="depth", cfg=str(micro_cfgs["depth"]), threads=1,
+    cfg = DetectConfig(method="yolov4-tiny", input_kind="depth", cfg=str(micro_cfgs["depth"]), threads=1,
                        sample=str(sample_path))
     row = run_detect(cfg, Timing(warmup=1, min_runs=9, min_time_s=0, max_runs=9), generated_dir=tmp_path)
     assert row["n"] == 9 and len(row["samples_ms"]) == 9 and row["timed_frames"] == 4 and row["frames"] == 4
@@ -150,7 +150,7 @@ def test_compare_configs_cover_the_papers_figures():
     f13 = [c for f, c in rows if f == "fig13"]
     assert [c.method for c in f13] == ["seg", "yolov4-tiny", "yolov4-tiny", "yolov4", "yolov4"]
     f14 = [c for f, c in rows if f == "fig14"]
-    assert {(c.method, c.input) for c in f14} == {("yolov4", "depth"), ("yolov4", "rgb")}
+    assert {(c.method, c.input_kind) for c in f14} == {("yolov4", "depth"), ("yolov4", "rgb")}
     sweep = {c.size for f, c in rows if f == "size_sweep"}
     assert sweep == {(128, 96), (256, 160), (416, 416)}
     labels = [c.label for f, c in rows if f == "tiny_backends"]
@@ -179,7 +179,7 @@ def test_synthetic_sample_is_seeded():
 
 
 def test_interleaved_rounds_pool_samples_per_config(sample_path, micro_cfgs, tmp_path):
-    cfgs = [DetectConfig(method="yolov4", input=k, cfg=str(micro_cfgs[k]), threads=1, sample=str(sample_path))
+    cfgs = [DetectConfig(method="yolov4", input_kind=k, cfg=str(micro_cfgs[k]), threads=1, sample=str(sample_path))
             for k in ("depth", "rgb")]
     rows = run_detect_interleaved(cfgs, Timing(warmup=1, min_runs=6, min_time_s=0, max_runs=6), rounds=3,
                                   generated_dir=tmp_path)

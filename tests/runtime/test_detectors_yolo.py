@@ -15,7 +15,8 @@ from ldvrl_bench.yolo.files import export_onnx_file, init_weights_file
 from ldvrl_runtime.detectors import DarknetYoloDetector, Detection, InputKind, OnnxYoloDetector
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import sidecar_path
-from ldvrl_runtime.detectors.yolo import YoloDetector, decode_head, head_candidates, letterbox, nms
+from ldvrl_runtime.detectors.yolo import YoloDetector, head_candidates, letterbox, nms
+from ldvrl_runtime.detectors.yolo_layout import AnchorHead, YoloLayout
 
 
 @pytest.fixture(scope="module")
@@ -81,12 +82,43 @@ def test_preprocess_rgb_is_chw_over_255_with_grey_padding(micro):
 
 
 # ---------------------------------------------------------------------- decoding, NMS
+def decode_head(raw: np.ndarray, head: AnchorHead, net_w: int, net_h: int) -> np.ndarray:
+    """Reference decoder (every cell, OpenCV's ``[yolo]`` output layout), written out the slow way.
+
+    Rows ordered (row, col, anchor): cx, cy, w, h normalised to the network input, objectness, then
+    objectness x class probability; what OpenCV's own [yolo] layer returns.
+    """
+    a, nc = head.n_anchors, head.classes
+    _, _, gh, gw = raw.shape
+    r = raw.reshape(a, 5 + nc, gh, gw).astype(np.float64)
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    rows = []
+    for i in range(gh):
+        for j in range(gw):
+            for k in range(a):
+                t = r[k, :, i, j]
+                obj = sig(t[4])
+                rows.append([(j + (sig(t[0]) - 0.5) * head.scale_x_y + 0.5) / gw,
+                             (i + (sig(t[1]) - 0.5) * head.scale_x_y + 0.5) / gh,
+                             np.exp(min(t[2], 20.0)) * head.anchors[k, 0] / net_w,
+                             np.exp(min(t[3], 20.0)) * head.anchors[k, 1] / net_h, obj,
+                             *(sig(t[5:]) * obj)])
+    return np.asarray(rows, dtype=np.float32)
+
+
+def opencv_yolo_layer_outputs(det: DarknetYoloDetector, frame: np.ndarray) -> list[np.ndarray]:
+    """OpenCV's own decoded ``[yolo]`` outputs for a frame (an independent decoder to check ours against)."""
+    names = [det._layer_output_name(h.layer_index) for h in det.cfg.yolo_heads]
+    det.net.setInput(det.preprocess(frame))
+    return list(det.net.forward(names))
+
+
 def test_decode_head_matches_opencv_yolo_layer(micro):
     """Our decoder against OpenCV's own [yolo] implementation (an independent one)."""
     det = DarknetYoloDetector(micro["rgb_cfg"], micro["rgb_weights"])
     frame = _rgb_frame(3)
     raws = det.raw_outputs(frame)
-    theirs = det.yolo_layer_outputs(frame)
+    theirs = opencv_yolo_layer_outputs(det, frame)
     for raw, head, ref in zip(raws, det.cfg.yolo_heads, theirs, strict=True):
         mine = decode_head(raw, head, det.net_w, det.net_h)
         assert mine.shape == ref.shape
@@ -128,8 +160,8 @@ class _FakeBackend(YoloDetector):
 
     name = "fake"
 
-    def __init__(self, cfg: DarknetCfg, outs: list[np.ndarray], **kw: Any) -> None:
-        super().__init__(cfg, **kw)
+    def __init__(self, layout: DarknetCfg | YoloLayout, outs: list[np.ndarray], **kw: Any) -> None:
+        super().__init__(layout.layout() if isinstance(layout, DarknetCfg) else layout, **kw)
         self.outs = outs
 
     def _forward(self, blob: np.ndarray) -> list[np.ndarray]:
@@ -157,6 +189,29 @@ def test_postprocess_maps_a_known_head_activation_to_frame_pixels():
                                                                       abs=1e-4)
     assert _FakeBackend(cfg, outs, target_class=0).detect(np.zeros((72, 128), np.float32)) is None
     assert _FakeBackend(cfg, outs, target_class=None).detect(np.zeros((72, 128), np.float32)) is not None
+
+
+def test_a_detector_from_anchors_and_strides_alone_needs_no_darknet_cfg():
+    """An export from another tool describes its heads as anchors + strides: decode, letterbox and NMS apply."""
+    layout = YoloLayout.from_anchors([[(20.0, 30.0)]], strides=[32], classes=1, channels=1, default_size=(128, 96),
+                                     source="hand-made")
+    assert layout.classes == 1 and layout.max_stride == 32 and layout.heads[0].channels == 6
+    out = np.full((1, 6, 3, 4), -20.0, dtype=np.float32)  # grid 96/32 x 128/32
+    out[0, 0:4, 1, 2] = 0.0  # row 1, col 2: centre of the cell, anchor-sized
+    out[0, 4, 1, 2] = out[0, 5, 1, 2] = 10.0
+    det = _FakeBackend(layout, [out])
+    found = det.detect(np.full((72, 128), 4.0, dtype=np.float32))
+    # Centre (2.5 * 32, 1.5 * 32) = (80, 48) in the network; the 128x72 frame sits 12 rows down: y - 12.
+    assert found is not None
+    assert (found.x1, found.y1, found.x2, found.y2) == pytest.approx((70.0, 21.0, 90.0, 51.0), abs=1e-4)
+    assert found.confidence == pytest.approx((1 / (1 + np.exp(-10.0))) ** 2, abs=1e-6)
+    assert det.describe()["cfg"] == "hand-made" and det.input_kind is InputKind.DEPTH
+    with pytest.raises(ValueError, match="not a multiple of 32"):
+        _FakeBackend(layout, [out], size=(100, 96))
+    with pytest.raises(ValueError, match="one entry per head"):
+        YoloLayout.from_anchors([[(1.0, 1.0)]], strides=[32, 16], classes=1, channels=3, default_size=(64, 64))
+    with pytest.raises(ValueError, match="1-channel .* or 3-channel"):
+        YoloLayout.from_anchors([[(1.0, 1.0)]], strides=[32], classes=1, channels=2, default_size=(64, 64))
 
 
 def test_a_box_entirely_in_the_padding_is_dropped():

@@ -7,24 +7,23 @@ confidence threshold so that every frame yields many boxes, all of which must ma
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from ldvrl_bench.bench.detect import DetectConfig, parity_report
-from ldvrl_bench.bench.frames_sample import DEFAULT_SAMPLE, load_sample
+from ldvrl_bench.bench.frames_sample import default_sample, load_sample
 
 
 @pytest.fixture(scope="module")
 def sample():
-    if not Path(DEFAULT_SAMPLE).is_file():
-        pytest.fail(f"{DEFAULT_SAMPLE} is missing: ldvrl-bench dataset record --out {DEFAULT_SAMPLE}")
-    return load_sample(DEFAULT_SAMPLE)
+    path = default_sample()
+    if not path.is_file():
+        pytest.fail(f"{path} is missing: ldvrl-bench dataset record --out {path}")
+    return load_sample(path)
 
 
 @pytest.mark.parametrize("kind", ["depth", "rgb"])
 def test_yolov4_tiny_boxes_agree_within_1px_on_the_sample(tmp_path, sample, kind):
-    cfg = DetectConfig(method="yolov4-tiny", input=kind, threads=1)
+    cfg = DetectConfig(method="yolov4-tiny", input_kind=kind, threads=1)
     rep = parity_report(cfg, sample, conf_threshold=0.1, generated_dir=tmp_path)
     assert rep["frames"] == len(sample)
     assert rep["count_mismatches"] == 0

@@ -10,16 +10,17 @@ import pytest
 from ldvrl_bench.yolo.cfgs import (
     ARCHITECTURES,
     CLASS_COUNTS,
-    INPUT_KINDS,
     cfg_text,
     micro_cfg,
-    shipped_cfg_name,
     write_shipped_cfgs,
     yolov4_cfg,
     yolov4_tiny_cfg,
 )
-from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, parse_size
+from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import sha256_file, update_dir_manifest
+from ldvrl_runtime.detectors.registry import shipped_cfg_name
+from ldvrl_runtime.detectors.yolo_layout import parse_size
+from ldvrl_runtime.frames import INPUT_KINDS
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 

@@ -1,8 +1,8 @@
-"""Interchangeable target detectors behind one interface (`Detector`).
+"""Interchangeable target detectors behind one interface (`Detector`), built by name from one registry.
 
-``SegMaskDetector`` (numpy + OpenCV) is imported eagerly. The YOLO detectors are imported on first
-use, so that code that only needs the segmentation detector (the simulator) does not pay for
-importing ONNX Runtime.
+``SegMaskDetector`` (numpy + OpenCV) and the registry (``build_detector("seg" | "yolov4-tiny" | "yolov4",
+DetectorOptions(...))``) are imported eagerly. The YOLO detectors are imported on first use, so that
+code that only needs the segmentation detector (the simulator) does not pay for importing ONNX Runtime.
 """
 
 from __future__ import annotations
@@ -10,14 +10,23 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from ldvrl_runtime.detectors.base import Detection, Detector, InputKind, detection_to_box
+from ldvrl_runtime.detectors.registry import (
+    DetectorEntry,
+    DetectorOptions,
+    build_detector,
+    detector_names,
+    get_detector,
+    register,
+)
 from ldvrl_runtime.detectors.segmask import SegMaskDetector
 
 if TYPE_CHECKING:
     from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
     from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 
-__all__ = ["DarknetYoloDetector", "Detection", "Detector", "InputKind", "OnnxYoloDetector", "SegMaskDetector",
-           "detection_to_box"]
+__all__ = ["DarknetYoloDetector", "Detection", "Detector", "DetectorEntry", "DetectorOptions", "InputKind",
+           "OnnxYoloDetector", "SegMaskDetector", "build_detector", "detection_to_box", "detector_names",
+           "get_detector", "register"]
 
 _LAZY = {"DarknetYoloDetector": "ldvrl_runtime.detectors.darknet_yolo",
          "OnnxYoloDetector": "ldvrl_runtime.detectors.onnx_yolo"}

@@ -8,15 +8,19 @@ from enum import Enum
 
 import numpy as np
 
-from ldvrl_runtime.frames import NO_BOX
+from ldvrl_runtime.frames import FRAME_KINDS, NO_BOX
 
 
 class InputKind(str, Enum):
-    """What kind of frame a detector consumes."""
+    """What kind of frame a detector consumes: the values are exactly ``ldvrl_runtime.frames.FRAME_KINDS``."""
 
     DEPTH = "depth"  # (H, W) float metres
     RGB = "rgb"  # (H, W, 3) uint8
     SEGMENTATION = "segmentation"  # (H, W) integer ids, or (H, W, 3) uint8 colours
+
+
+if tuple(k.value for k in InputKind) != FRAME_KINDS:  # one list of frame kinds, not two
+    raise ImportError(f"InputKind {[k.value for k in InputKind]} differs from frames.FRAME_KINDS {FRAME_KINDS}")
 
 
 @dataclass(frozen=True)

@@ -22,25 +22,20 @@ Darknet ``.weights`` layout (AlexeyAB darknet, which OpenCV reads):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+
+from ldvrl_runtime.detectors.model_files import check_not_pointer, regenerate_command
+from ldvrl_runtime.detectors.yolo_layout import SIZE_MULTIPLE, AnchorHead, YoloLayout, check_net_size
 
 #: Layer types this parser (and the ONNX/PyTorch builders) understand.
 SUPPORTED_LAYERS = ("convolutional", "maxpool", "route", "shortcut", "upsample", "yolo")
 #: Activations the ONNX/PyTorch builders implement (OpenCV implements all of them too).
 SUPPORTED_ACTIVATIONS = ("linear", "leaky", "mish", "relu", "logistic")
-#: The YOLO heads downsample by 32 at most, so the network size must be a multiple of 32.
-SIZE_MULTIPLE = 32
 #: Batch-norm epsilon of darknet's inference path (``.000001f``), also used by OpenCV's importer.
 DARKNET_BN_EPS = 1e-6
-#: First bytes of a git-LFS pointer file (what a clone without ``git lfs pull`` holds).
-GIT_LFS_MAGIC = b"version https://git-lfs"
-#: The command that creates seeded (untrained) weights for a cfg; quoted in "missing file" errors.
-WEIGHTS_INIT_COMMAND = "ldvrl-bench weights init --cfg {cfg} --seed 0 --out {weights}"
-#: The command that regenerates the shipped cfgs and their manifest.
-CFGS_COMMAND = "ldvrl-bench weights cfgs --out weights"
 
 
 @dataclass(frozen=True)
@@ -138,28 +133,16 @@ class ConvSpec:
 
 
 @dataclass(frozen=True)
-class YoloHead:
-    """One ``[yolo]`` output: which layer feeds it and how to decode it.
+class YoloHead(AnchorHead):
+    """One ``[yolo]`` output: an ``AnchorHead`` plus which darknet layers it sits on.
 
     Attributes:
         layer_index: index of the ``[yolo]`` section among the layers.
         input_index: index of the layer whose output it decodes (always ``layer_index - 1``).
-        anchors: (A, 2) float32 anchor (width, height) in network-input pixels, masked.
-        classes: number of classes.
-        scale_x_y: YOLOv4's grid-sensitivity factor (1.0 = YOLOv3 decoding).
-        stride: network-input pixels per grid cell.
     """
 
     layer_index: int
     input_index: int
-    anchors: np.ndarray = field(repr=False)
-    classes: int
-    scale_x_y: float
-    stride: int
-
-    @property
-    def n_anchors(self) -> int:
-        return int(self.anchors.shape[0])
 
 
 @dataclass(frozen=True)
@@ -231,12 +214,12 @@ class DarknetCfg:
             ValueError: not a supported cfg.
         """
         p = Path(path)
+        command = regenerate_command("cfgs", folder=p.parent)
+        check_not_pointer(p, "a darknet cfg", command)
         if not p.is_file():
             raise FileNotFoundError(f"darknet cfg not found: {p} (the shipped cfgs are in weights/; "
-                                    f"regenerate them with `{CFGS_COMMAND}`)")
+                                    f"regenerate them with `{command}`)")
         raw = p.read_bytes()
-        if raw.startswith(GIT_LFS_MAGIC):
-            raise ValueError(f"{p} is a git-LFS pointer, not a cfg: run `git lfs pull` or `{CFGS_COMMAND}`")
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
@@ -330,6 +313,19 @@ class DarknetCfg:
             shapes.append(cur)
             prev = cur
         return shapes
+
+    def layout(self, width: int | None = None, height: int | None = None) -> YoloLayout:
+        """The decoder's view of this network at an input of ``width`` x ``height`` (default: the cfg's).
+
+        Raises:
+            ValueError: the size is not a multiple of 32 or does not fit the architecture.
+        """
+        w = self.width if width is None else int(width)
+        h = self.height if height is None else int(height)
+        check_net_size(w, h)
+        shapes = self.layer_shapes(w, h)
+        heads = tuple(replace(head, stride=h // shapes[head.input_index].height) for head in self.yolo_heads)
+        return YoloLayout(heads, self.channels, (w, h), source=str(self.path or self.source))
 
     def conv_macs(self, width: int | None = None, height: int | None = None) -> int:
         """Multiply-accumulates of all convolutions for one input (the network's analytic cost).
@@ -509,39 +505,6 @@ def _parse_sections(text: str, source: str) -> list[CfgSection]:
     return sections
 
 
-def check_net_size(width: int, height: int) -> None:
-    """Raise ValueError unless ``width`` x ``height`` is a valid YOLO input size (multiple of 32).
-
-    Args:
-        width: network input width in pixels.
-        height: network input height in pixels.
-    """
-    for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < SIZE_MULTIPLE:
-            raise ValueError(f"network {name} must be an integer >= {SIZE_MULTIPLE}, got {v!r}")
-        if v % SIZE_MULTIPLE:
-            lo, hi = (v // SIZE_MULTIPLE) * SIZE_MULTIPLE, (v // SIZE_MULTIPLE + 1) * SIZE_MULTIPLE
-            raise ValueError(f"network {name} {v} is not a multiple of {SIZE_MULTIPLE} (YOLO downsamples by "
-                             f"{SIZE_MULTIPLE}); use {lo} or {hi}")
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"128x96"`` -> (128, 96), validated with ``check_net_size``.
-
-    Args:
-        text: ``WIDTHxHEIGHT``.
-
-    Returns:
-        (width, height).
-    """
-    parts = text.lower().replace("*", "x").split("x")
-    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
-        raise ValueError(f"size must look like WIDTHxHEIGHT (e.g. 128x96), got {text!r}")
-    w, h = int(parts[0]), int(parts[1])
-    check_net_size(w, h)
-    return w, h
-
-
 # ---------------------------------------------------------------------- weights files
 @dataclass(frozen=True)
 class WeightsHeader:
@@ -611,23 +574,14 @@ def check_weights_file(path: str | os.PathLike[str], cfg: DarknetCfg) -> Weights
     """
     p = Path(path)
     cfg_name = str(cfg.path) if cfg.path is not None else "CFG"
-    hint = WEIGHTS_INIT_COMMAND.format(cfg=cfg_name, weights=p)
-    if p.is_symlink() and not p.exists():
-        target = os.readlink(p)
-        if ".git/annex" in target or "annex/objects" in target:
-            raise ValueError(f"{p} is a git-annex link whose content is not here: run `git annex get {p}` "
-                             f"or regenerate it with `{hint}`")
+    hint = regenerate_command("weights", cfg=cfg_name, path=p)
+    check_not_pointer(p, "darknet weights", hint)
     if not p.is_file():
         raise FileNotFoundError(f"darknet weights not found: {p}; create seeded (untrained) weights with "
                                 f"`{hint}`")
     size = p.stat().st_size
     with open(p, "rb") as fh:
         head = fh.read(64)
-    if head.startswith(GIT_LFS_MAGIC):
-        raise ValueError(f"{p} is a git-LFS pointer ({size} bytes), not darknet weights: run `git lfs pull` "
-                         f"or regenerate it with `{hint}`")
-    if b"/annex/objects/" in head[:64]:
-        raise ValueError(f"{p} is a git-annex pointer, not darknet weights: run `git annex get` or `{hint}`")
     header = parse_weights_header(head, str(p))
     expected = header.nbytes + 4 * cfg.param_count
     if size < expected:

@@ -13,8 +13,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ldvrl_runtime.detectors.darknet_cfg import WEIGHTS_INIT_COMMAND, DarknetCfg, check_weights_file
-from ldvrl_runtime.detectors.model_files import verify_model_file
+from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_weights_file
+from ldvrl_runtime.detectors.model_files import regenerate_command, verify_model_file
 from ldvrl_runtime.detectors.yolo import YoloDetector
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M
 
@@ -57,7 +57,9 @@ class DarknetYoloDetector(YoloDetector):
                  backend: str = "opencv", target: str = "cpu", winograd: bool = True,
                  max_depth_m: float = DEFAULT_MAX_DEPTH_M, pad_value: float | None = None) -> None:
         cfg = DarknetCfg.from_file(cfg_path)
-        super().__init__(cfg, size=size, conf_threshold=conf_threshold, nms_threshold=nms_threshold,
+        self.cfg = cfg
+        layout = cfg.layout() if size is None else cfg.layout(int(size[0]), int(size[1]))
+        super().__init__(layout, size=size, conf_threshold=conf_threshold, nms_threshold=nms_threshold,
                          target_class=target_class, max_depth_m=max_depth_m, pad_value=pad_value)
         if backend not in OPENCV_BACKENDS:
             raise ValueError(f"unknown OpenCV DNN backend {backend!r} (choose from {sorted(OPENCV_BACKENDS)})")
@@ -67,9 +69,10 @@ class DarknetYoloDetector(YoloDetector):
             raise ValueError(f"threads must be an integer >= 1 (or None), got {threads!r}")
         self.weights_path = Path(weights_path)
         self.weights_header = check_weights_file(self.weights_path, cfg)
-        hint = WEIGHTS_INIT_COMMAND.format(cfg=cfg.path, weights=self.weights_path)
+        hint = regenerate_command("weights", cfg=cfg.path, path=self.weights_path)
         self.weights_check = verify_model_file(self.weights_path, hint)
-        self.cfg_check = verify_model_file(cfg.path, "ldvrl-bench weights cfgs --out weights")  # type: ignore[arg-type]
+        cfg_path = Path(cfg_path)
+        self.cfg_check = verify_model_file(cfg_path, regenerate_command("cfgs", folder=cfg_path.parent))
         self.threads = threads
         if threads is not None:
             cv2.setNumThreads(threads)
@@ -116,12 +119,6 @@ class DarknetYoloDetector(YoloDetector):
             cv2.setNumThreads(self.threads)
         self.net.setInput(blob)
         return list(self.net.forward(self.output_names))
-
-    def yolo_layer_outputs(self, frame: np.ndarray) -> list[np.ndarray]:
-        """OpenCV's own decoded ``[yolo]`` outputs for a frame (to cross-check ``decode_head``)."""
-        names = [self._layer_output_name(h.layer_index) for h in self.cfg.yolo_heads]
-        self.net.setInput(self.preprocess(frame))
-        return list(self.net.forward(names))
 
     def backend_info(self) -> dict[str, Any]:
         return {"backend": "opencv", "opencv_version": cv2.__version__, "dnn_backend": self.backend,

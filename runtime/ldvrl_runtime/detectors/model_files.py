@@ -21,8 +21,69 @@ import os
 from pathlib import Path
 from typing import Any
 
+from ldvrl_runtime.fileio import write_text_atomic
+
 SIDECAR_SUFFIX = ".manifest.json"
 DIR_MANIFEST_NAME = "manifest.json"
+#: First bytes of a git-LFS pointer file (what a clone without ``git lfs pull`` holds).
+GIT_LFS_MAGIC = b"version https://git-lfs"
+#: What a git-annex pointer file or link target contains.
+GIT_ANNEX_MARKER = "annex/objects/"
+
+#: THE commands that recreate each kind of file, quoted by every "missing / stale / pointer" error.
+REGENERATE_COMMANDS = {
+    "cfgs": "ldvrl-bench weights cfgs --out {folder}",
+    "weights": "ldvrl-bench weights init --cfg {cfg} --seed 0 --out {path}",
+    "onnx": "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out {path}",
+    "sample": "ldvrl-bench dataset record --out {path} --frames 96 --seed 0 --force",
+}
+
+
+def regenerate_command(kind: str, **fields: object) -> str:
+    """The command that recreates a file of ``kind`` (a key of ``REGENERATE_COMMANDS``), filled in.
+
+    Args:
+        kind: ``"cfgs"``, ``"weights"``, ``"onnx"`` or ``"sample"``.
+        fields: the placeholders of that command (``path``, ``cfg``, ``folder``).
+
+    Returns:
+        The command line.
+    """
+    try:
+        template = REGENERATE_COMMANDS[kind]
+    except KeyError:
+        raise ValueError(f"no regenerate command for {kind!r}; known: {sorted(REGENERATE_COMMANDS)}") from None
+    return template.format(**fields)
+
+
+def check_not_pointer(path: str | os.PathLike[str], what: str, command: str) -> None:
+    """Refuse a git-LFS pointer or a git-annex link/pointer in place of a real file.
+
+    A clone without ``git lfs pull`` / ``git annex get`` holds a small text file (or a dangling link)
+    where the model or data file should be; loading it would give a confusing parser error far away.
+
+    Args:
+        path: the file (it may be a dangling symlink).
+        what: what the file should be, for the message (``"darknet weights"``, ``"an ONNX model"``).
+        command: the command that recreates it, quoted in the message.
+
+    Raises:
+        ValueError: the file is a pointer; the message says how to fetch or regenerate it.
+    """
+    p = Path(path)
+    if p.is_symlink() and not p.exists() and GIT_ANNEX_MARKER in os.readlink(p):
+        raise ValueError(f"{p} is a git-annex link whose content is not here: run `git annex get {p}` "
+                         f"or regenerate it with `{command}`")
+    if not p.is_file():
+        return
+    with open(p, "rb") as fh:
+        head = fh.read(64)
+    if head.startswith(GIT_LFS_MAGIC):
+        raise ValueError(f"{p} is a git-LFS pointer ({p.stat().st_size} bytes), not {what}: run `git lfs pull` "
+                         f"or regenerate it with `{command}`")
+    if GIT_ANNEX_MARKER.encode() in head:
+        raise ValueError(f"{p} is a git-annex pointer, not {what}: run `git annex get {p}` or regenerate it "
+                         f"with `{command}`")
 
 
 def sha256_file(path: str | os.PathLike[str], chunk_bytes: int = 1 << 20) -> str:
@@ -142,8 +203,6 @@ def update_dir_manifest(folder: str | os.PathLike[str], names: list[str]) -> Pat
                 "note": "sha256 of every file shipped in this folder; checked on load. Cfgs: "
                         "`ldvrl-bench weights cfgs --out weights`; trained models: ship_model().",
                 "files": dict(sorted(files.items()))}
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(manifest, indent=2) + "\n")
     return path
 

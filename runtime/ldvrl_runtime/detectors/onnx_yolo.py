@@ -14,23 +14,16 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from ldvrl_runtime.detectors.darknet_cfg import GIT_LFS_MAGIC, DarknetCfg
-from ldvrl_runtime.detectors.model_files import verify_model_file
+from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
+from ldvrl_runtime.detectors.model_files import check_not_pointer, regenerate_command, verify_model_file
 from ldvrl_runtime.detectors.yolo import YoloDetector
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M
+from ldvrl_runtime.ort_session import open_session, session_options
 
 #: Metadata keys written by the exporter.
 META_CFG = "ldvrl.darknet_cfg"
 META_TRAINED = "ldvrl.trained"
 META_WEIGHTS_SHA = "ldvrl.weights_sha256"
-EXPORT_COMMAND = "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out {onnx}"
-#: ORT graph optimisation levels by name.
-GRAPH_OPT_LEVELS = {
-    "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
-    "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
-    "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
-    "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
-}
 
 
 class OnnxYoloDetector(YoloDetector):
@@ -63,31 +56,14 @@ class OnnxYoloDetector(YoloDetector):
                  allow_spinning: bool = True, max_depth_m: float = DEFAULT_MAX_DEPTH_M,
                  pad_value: float | None = None) -> None:
         p = Path(onnx_path)
-        hint = EXPORT_COMMAND.format(onnx=p)
+        hint = regenerate_command("onnx", path=p)
+        check_not_pointer(p, "an ONNX model", hint)
         if not p.is_file():
             raise FileNotFoundError(f"ONNX model not found: {p}; export it with `{hint}`")
-        with open(p, "rb") as fh:
-            head = fh.read(64)
-        if head.startswith(GIT_LFS_MAGIC):
-            raise ValueError(f"{p} is a git-LFS pointer, not an ONNX model: run `git lfs pull` or `{hint}`")
-        if graph_optimization_level not in GRAPH_OPT_LEVELS:
-            raise ValueError(f"graph_optimization_level must be one of {sorted(GRAPH_OPT_LEVELS)}, "
-                             f"got {graph_optimization_level!r}")
-        for nm, v in (("intra_op_threads", intra_op_threads), ("inter_op_threads", inter_op_threads)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{nm} must be an integer >= 0, got {v!r}")
+        opts = session_options(intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads,
+                               graph_optimization_level=graph_optimization_level, allow_spinning=allow_spinning)
         self.file_check = verify_model_file(p, hint)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = intra_op_threads
-        opts.inter_op_num_threads = inter_op_threads
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        opts.graph_optimization_level = GRAPH_OPT_LEVELS[graph_optimization_level]
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
-        opts.log_severity_level = 3
-        try:
-            session = ort.InferenceSession(str(p), sess_options=opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # ORT raises its own exception types (Fail, InvalidGraph, ...)
-            raise ValueError(f"ONNX Runtime could not load {p}: {str(exc).strip().splitlines()[-1]}") from None
+        session = open_session(p, opts)
         meta = session.get_modelmeta().custom_metadata_map
         if META_CFG not in meta:
             raise ValueError(f"{p} has no {META_CFG!r} metadata: it was not exported by ldvrl-bench "
@@ -101,7 +77,9 @@ class OnnxYoloDetector(YoloDetector):
         elif size is not None and is_fixed and (int(size[0]), int(size[1])) != (fixed_w, fixed_h):
             raise ValueError(f"{p} has a fixed input size {fixed_w}x{fixed_h}; requested "
                              f"{size[0]}x{size[1]} (export with --dynamic-size for any size)")
-        super().__init__(cfg, size=size, conf_threshold=conf_threshold, nms_threshold=nms_threshold,
+        self.cfg = cfg
+        layout = cfg.layout() if size is None else cfg.layout(int(size[0]), int(size[1]))
+        super().__init__(layout, size=size, conf_threshold=conf_threshold, nms_threshold=nms_threshold,
                          target_class=target_class, max_depth_m=max_depth_m, pad_value=pad_value)
         if inp.shape[1] != cfg.channels:
             raise ValueError(f"{p}: input has {inp.shape[1]} channels but its cfg says {cfg.channels}")

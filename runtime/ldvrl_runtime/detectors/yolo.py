@@ -1,7 +1,8 @@
 """Pre- and post-processing shared by every YOLO backend (OpenCV DNN and ONNX Runtime).
 
-A backend only has to turn the network input blob into the raw outputs of the convolutions that feed
-the ``[yolo]`` layers (NCHW, ``A * (5 + classes)`` channels each). Everything else is here, once:
+A backend only has to describe its network as a ``YoloLayout`` (heads with anchors and strides, input
+channels and size: no darknet cfg needed) and turn the network input blob into the raw outputs of the
+head convolutions (NCHW, ``A * (5 + classes)`` channels each). Everything else is here, once:
 
 1. **Letterbox** the frame into the network input: scale to fit (keeping the aspect ratio), centre,
    pad. A 128x72 frame in a 128x96 network is not scaled, only padded by 12 rows top and bottom.
@@ -24,7 +25,7 @@ import cv2
 import numpy as np
 
 from ldvrl_runtime.detectors.base import Detection, Detector, InputKind
-from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, YoloHead, check_net_size
+from ldvrl_runtime.detectors.yolo_layout import AnchorHead, YoloLayout
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, normalize_depth
 
 #: Padding value of the letterbox, per input kind. RGB: darknet's grey (0.5). Depth: 1.0, i.e.
@@ -95,39 +96,7 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
-def decode_head(raw: np.ndarray, head: YoloHead, net_w: int, net_h: int) -> np.ndarray:
-    """Fully decode one head into OpenCV's ``[yolo]`` output layout (used by tests and tools).
-
-    Args:
-        raw: (1, A * (5 + classes), grid_h, grid_w) raw conv output.
-        head: the head's anchors, classes and scale_x_y.
-        net_w: network input width (anchors are in network pixels).
-        net_h: network input height.
-
-    Returns:
-        (grid_h * grid_w * A, 5 + classes) float32 rows ordered (row, col, anchor):
-        cx, cy, w, h normalised to the network input, objectness, then objectness x class probability.
-    """
-    a, nc = head.n_anchors, head.classes
-    _, ch, gh, gw = raw.shape
-    if ch != a * (5 + nc):
-        raise ValueError(f"head output has {ch} channels, expected {a} x (5 + {nc})")
-    r = raw.reshape(a, 5 + nc, gh, gw).astype(np.float32)
-    s = np.float32(head.scale_x_y)
-    cols = np.arange(gw, dtype=np.float32)[None, None, :]
-    rows = np.arange(gh, dtype=np.float32)[None, :, None]
-    out = np.empty((a, 5 + nc, gh, gw), dtype=np.float32)
-    out[:, 0] = (cols + (_sigmoid(r[:, 0]) - 0.5) * s + 0.5) / gw
-    out[:, 1] = (rows + (_sigmoid(r[:, 1]) - 0.5) * s + 0.5) / gh
-    out[:, 2] = np.exp(np.minimum(r[:, 2], _MAX_LOG_WH)) * head.anchors[:, 0, None, None] / net_w
-    out[:, 3] = np.exp(np.minimum(r[:, 3], _MAX_LOG_WH)) * head.anchors[:, 1, None, None] / net_h
-    obj = _sigmoid(r[:, 4])
-    out[:, 4] = obj
-    out[:, 5:] = _sigmoid(r[:, 5:]) * obj[:, None]
-    return out.transpose(2, 3, 0, 1).reshape(gh * gw * a, 5 + nc)
-
-
-def head_candidates(raw: np.ndarray, head: YoloHead, net_w: int, net_h: int, target_class: int | None,
+def head_candidates(raw: np.ndarray, head: AnchorHead, net_w: int, net_h: int, target_class: int | None,
                     conf_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The boxes of one head whose score passes ``conf_threshold`` (fast path: decodes those only).
 
@@ -207,12 +176,13 @@ def _input_kind_for_channels(channels: int) -> InputKind:
 class YoloDetector(Detector):
     """Base class of the YOLO detectors: everything except the network forward pass.
 
-    Subclasses implement ``_forward(blob)`` (raw head outputs, one per ``[yolo]`` layer, in cfg order)
-    and ``backend_info()``.
+    Subclasses implement ``_forward(blob)`` (raw head outputs, one per head, in ``layout.heads`` order)
+    and ``backend_info()``. Nothing here reads a darknet cfg: a detector for any anchor-based YOLO
+    export is a ``YoloLayout`` (``YoloLayout.from_anchors``) plus a forward pass.
 
     Args:
-        cfg: the parsed darknet cfg.
-        size: network input (width, height), multiples of 32; None = the cfg's ``[net]`` size.
+        layout: the network's heads, input channels and default input size.
+        size: network input (width, height), a multiple of the largest stride; None = ``layout.default_size``.
         conf_threshold: minimum objectness x class probability of a detection.
         nms_threshold: NMS IoU threshold.
         target_class: the class that is "the target" (None: any class).
@@ -222,21 +192,20 @@ class YoloDetector(Detector):
 
     name = "yolo"
 
-    def __init__(self, cfg: DarknetCfg, *, size: tuple[int, int] | None = None, conf_threshold: float = 0.25,
+    def __init__(self, layout: YoloLayout, *, size: tuple[int, int] | None = None, conf_threshold: float = 0.25,
                  nms_threshold: float = 0.45, target_class: int | None = 0,
                  max_depth_m: float = DEFAULT_MAX_DEPTH_M, pad_value: float | None = None) -> None:
-        self.cfg = cfg
-        self.input_kind = _input_kind_for_channels(cfg.channels)
-        net_w, net_h = (cfg.width, cfg.height) if size is None else (int(size[0]), int(size[1]))
-        check_net_size(net_w, net_h)
-        cfg.layer_shapes(net_w, net_h)  # raises a clear ValueError when the size does not fit
+        self.layout = layout
+        self.input_kind = _input_kind_for_channels(layout.channels)
+        net_w, net_h = layout.default_size if size is None else (int(size[0]), int(size[1]))
+        layout.check_size(net_w, net_h)
         self.net_w, self.net_h = net_w, net_h
         if not 0.0 <= conf_threshold <= 1.0:
             raise ValueError(f"conf_threshold must be in [0, 1], got {conf_threshold!r}")
         if not 0.0 < nms_threshold <= 1.0:
             raise ValueError(f"nms_threshold must be in (0, 1], got {nms_threshold!r}")
-        if target_class is not None and not 0 <= int(target_class) < cfg.classes:
-            raise ValueError(f"target_class {target_class} out of range for a {cfg.classes}-class network")
+        if target_class is not None and not 0 <= int(target_class) < layout.classes:
+            raise ValueError(f"target_class {target_class} out of range for a {layout.classes}-class network")
         if not max_depth_m > 0:
             raise ValueError(f"max_depth_m must be positive, got {max_depth_m!r}")
         self.conf_threshold = float(conf_threshold)
@@ -245,13 +214,13 @@ class YoloDetector(Detector):
         self.max_depth_m = float(max_depth_m)
         self.pad_value = float(DEFAULT_PAD_VALUE[self.input_kind] if pad_value is None else pad_value)
         # One preallocated input blob: the padding is written once per frame size, not per call.
-        self._blob = np.empty((1, cfg.channels, net_h, net_w), dtype=np.float32)
+        self._blob = np.empty((1, layout.channels, net_h, net_w), dtype=np.float32)
         self._geometry: Letterbox | None = None
 
     # ------------------------------------------------------------------ backend hooks
     @abstractmethod
     def _forward(self, blob: np.ndarray) -> list[np.ndarray]:
-        """Run the network: (1, C, net_h, net_w) float32 -> raw head outputs in cfg order."""
+        """Run the network: (1, C, net_h, net_w) float32 -> raw head outputs in ``layout.heads`` order."""
 
     @abstractmethod
     def backend_info(self) -> dict[str, Any]:
@@ -330,10 +299,11 @@ class YoloDetector(Detector):
         g = self._geometry
         if g is None:
             raise ValueError("postprocess() needs a frame preprocessed first")
-        if len(outs) != len(self.cfg.yolo_heads):
-            raise ValueError(f"backend returned {len(outs)} outputs for {len(self.cfg.yolo_heads)} heads")
+        heads = self.layout.heads
+        if len(outs) != len(heads):
+            raise ValueError(f"backend returned {len(outs)} outputs for {len(heads)} heads")
         boxes, scores = [], []
-        for raw, head in zip(outs, self.cfg.yolo_heads, strict=True):
+        for raw, head in zip(outs, heads, strict=True):
             b, s, _ = head_candidates(raw, head, self.net_w, self.net_h, self.target_class, self.conf_threshold)
             boxes.append(b)
             scores.append(s)
@@ -363,8 +333,8 @@ class YoloDetector(Detector):
 
     def describe(self) -> dict[str, Any]:
         d: dict[str, Any] = super().describe()
-        d.update(cfg=str(self.cfg.path or self.cfg.source), size=f"{self.net_w}x{self.net_h}",
-                 classes=self.cfg.classes, target_class=self.target_class,
+        d.update(cfg=self.layout.source, size=f"{self.net_w}x{self.net_h}",
+                 classes=self.layout.classes, target_class=self.target_class,
                  conf_threshold=self.conf_threshold, nms_threshold=self.nms_threshold,
                  pad_value=self.pad_value, max_depth_m=self.max_depth_m)
         d.update(self.backend_info())
