@@ -40,10 +40,7 @@ def env_cmd(
     from ldvrl_bench.sim import EnvConfig
 
     cfg = EnvConfig()
-    try:
-        res = bench_env(steps=steps, seed=seed, config=cfg, obs_mode=obs_mode)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
+    res = bench_env(steps=steps, seed=seed, config=cfg, obs_mode=obs_mode)
     if _emit("bench-env", res, {"env": cfg.to_dict(), "obs_mode": obs_mode}, seed, out, as_json):
         return
     t = Table(title=f"env throughput ({res['steps']} steps, obs_mode={obs_mode})")
@@ -65,10 +62,7 @@ def replay_cmd(
     """Replay-buffer memory (bytes held, RSS growth) and sample throughput for a full buffer."""
     from ldvrl_bench.agents.speed import bench_replay
 
-    try:
-        res = bench_replay(capacity=capacity, input_kind=input_kind, seed=seed)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
+    res = bench_replay(capacity=capacity, input_kind=input_kind, seed=seed)
     if _emit("bench-replay", res, {"capacity": capacity, "input_kind": input_kind}, seed, out, as_json):
         return
     t = Table(title=f"replay buffer ({res['transitions']:,} transitions, {input_kind})")
