@@ -173,7 +173,7 @@ class _FakeBackend(YoloDetector):
 
 def test_postprocess_maps_a_known_head_activation_to_frame_pixels():
     cfg = DarknetCfg(micro_cfg(128, 96, channels=1, classes=2))
-    grids = cfg.head_grid(128, 96)
+    grids = [(96 // h.stride, 128 // h.stride) for h in cfg.layout().heads]
     outs = [np.full((1, 21, gh, gw), -20.0, dtype=np.float32) for gh, gw in grids]
     # Head 1 (stride 16, grid 6x8, anchors 10x14, 23x27, 37x58): anchor 1 at row 3, col 2, target class 1.
     a, row, col = 1, 3, 2
@@ -216,7 +216,7 @@ def test_a_detector_from_anchors_and_strides_alone_needs_no_darknet_cfg():
 
 def test_a_box_entirely_in_the_padding_is_dropped():
     cfg = DarknetCfg(micro_cfg(128, 96, channels=1, classes=2))
-    outs = [np.full((1, 21, gh, gw), -20.0, dtype=np.float32) for gh, gw in cfg.head_grid(128, 96)]
+    outs = [np.full((1, 21, 96 // h.stride, 128 // h.stride), -20.0, dtype=np.float32) for h in cfg.layout().heads]
     outs[1][0, 0:4, 0, 3] = [-20.0, -20.0, -3.0, -3.0]  # tiny box at the very top row: in the padding
     outs[1][0, 4, 0, 3] = outs[1][0, 5, 0, 3] = 10.0
     assert _FakeBackend(cfg, outs).detect(np.zeros((72, 128), np.float32)) is None

@@ -55,7 +55,7 @@ def test_graph_outputs_are_the_raw_heads_in_cfg_order(files):
     assert [o.name for o in s.get_outputs()] == ["head_0", "head_1"]
     outs = s.run(None, {"images": np.zeros((1, 1, 96, 128), np.float32)})
     assert [o.shape for o in outs] == [(1, 18, 3, 4), (1, 18, 6, 8)]
-    assert [o.shape[2:] for o in outs] == cfg.head_grid(128, 96)
+    assert [o.shape[2:] for o in outs] == [(96 // h.stride, 128 // h.stride) for h in cfg.layout().heads]
 
 
 def test_fold_batch_norm_matches_conv_then_bn():

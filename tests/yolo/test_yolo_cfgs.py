@@ -70,7 +70,7 @@ def test_channels_and_classes_change_only_the_first_conv_and_the_heads(arch):
 def test_default_size_is_a_padded_frame():
     cfg = DarknetCfg(cfg_text("yolov4-tiny"))
     assert (cfg.width, cfg.height) == (128, 96)
-    assert cfg.head_grid(128, 96) == [(3, 4), (6, 8)]
+    assert [(96 // h.stride, 128 // h.stride) for h in cfg.layout().heads] == [(3, 4), (6, 8)]
 
 
 def test_shipped_cfgs_are_what_the_generator_writes(tmp_path):

@@ -340,11 +340,6 @@ class DarknetCfg:
         shapes = self.layer_shapes(width, height)
         return sum(shapes[c.index].height * shapes[c.index].width * c.n_weights for c in self.convs)
 
-    def head_grid(self, width: int, height: int) -> list[tuple[int, int]]:
-        """(grid_h, grid_w) of each YOLO head at network input ``width`` x ``height``."""
-        shapes = self.layer_shapes(width, height)
-        return [(shapes[hd.input_index].height, shapes[hd.input_index].width) for hd in self.yolo_heads]
-
     def route_sources(self, index: int) -> list[int]:
         """Absolute indices of the layers a ``[route]`` at ``index`` reads."""
         return self._route_sources(index, self.layers[index])
