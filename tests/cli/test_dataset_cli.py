@@ -30,6 +30,14 @@ def test_record_same_seed_same_bytes_and_info(tmp_path):
     assert res.exit_code == 0 and json.loads(res.output)["frames"] == 6
 
 
+def test_record_refuses_to_replace_a_file_without_force(tmp_path):
+    out = tmp_path / "mine.npz"
+    out.write_bytes(b"the user's file")
+    res = runner.invoke(app, ["dataset", "record", "--out", str(out), "--frames", "2"])
+    assert res.exit_code == 2 and "exists; pass --force" in res.output
+    assert out.read_bytes() == b"the user's file"
+
+
 def test_record_rejects_bad_policy(tmp_path):
     res = runner.invoke(app, ["dataset", "record", "--out", str(tmp_path / "x.npz"), "--frames", "2",
                               "--policy", "greedy"])

@@ -85,6 +85,7 @@ def test_parity_flag_reports_agreement(tmp_path, sample_path, micro_cfgs):
     (["--method", "yolov4-tiny", "--size", "128x72"], "not a multiple of 32"),
     (["--method", "yolo9"], "method must be one of"),
     (["--method", "yolov4", "--backend", "tensorrt"], "backend must be one of"),
+    (["--method", "yolov4", "--input", "segmentation"], "input must be one of ('depth', 'rgb'), got 'segmentation'"),
     (["--method", "yolov4", "--weights", "w.weights"], "--weights needs --cfg"),
     (["--method", "seg", "--sample", "nowhere.npz"], "ldvrl-bench dataset record"),
     (["--compare"], "--compare needs --out"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -104,3 +105,20 @@ def test_cfgs_writes_and_checks(tmp_path):
     edited.write_text(edited.read_text().replace("filters=512", "filters=500", 1))
     res = runner.invoke(app, ["weights", "cfgs", "--out", str(tmp_path), "--check"])
     assert res.exit_code == 1 and "yolov4-tiny-1cls-rgb.cfg" in res.output
+
+
+def test_shipped_lists_the_checkout_files_and_the_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(tmp_path / "c"))
+    monkeypatch.delenv("LDVRL_WEIGHTS_DIR", raising=False)
+    res = runner.invoke(app, ["weights", "shipped", "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    root = Path(__file__).resolve().parents[2]
+    assert Path(info["weights_dir"]) == root / "weights" and Path(info["cache_dir"]) == tmp_path / "c"
+    assert info["files"]["manifest.json"] == str(root / "weights" / "manifest.json")
+    assert "yolov4-tiny-1cls-depth.cfg" in info["files"]
+
+
+def test_ensure_names_the_valid_architectures():
+    res = runner.invoke(app, ["weights", "ensure", "--arch", "yolov9"])
+    assert res.exit_code == 2 and res.output.strip() == "error: --arch must be one of yolov4-tiny, yolov4, got 'yolov9'"
