@@ -10,9 +10,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ldvrl_bench.cli.bench_deploy import pipeline_cmd, quantize_cmd
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
 bench_app = typer.Typer(no_args_is_help=True, help="Throughput and memory benchmarks.")
+bench_app.command("pipeline")(pipeline_cmd)
+bench_app.command("quantize")(quantize_cmd)
 
 
 def _emit(kind: str, res: dict[str, Any], config: dict[str, Any], seed: int, out: Path | None,
