@@ -34,6 +34,14 @@ def _rel(p: Path) -> str:
         return str(p)
 
 
+def _write_sidecar(out: Path, kind: str, cfg_path: str | os.PathLike[str], fields: dict[str, Any]) -> None:
+    """``<out>.manifest.json``: what every generated file records (name, kind, sha256, size, its cfg), then
+    ``fields``."""
+    manifest = {"file": out.name, "kind": kind, "sha256": sha256_file(out), "bytes": out.stat().st_size,
+                "cfg": _rel(Path(cfg_path)), "cfg_sha256": sha256_file(cfg_path), **fields}
+    write_json_atomic(sidecar_path(out), manifest)
+
+
 def init_weights_file(cfg_path: str | os.PathLike[str], seed: int, out_path: str | os.PathLike[str]) -> Path:
     """Write seeded, untrained darknet weights for a cfg, plus the sidecar manifest.
 
@@ -47,13 +55,7 @@ def init_weights_file(cfg_path: str | os.PathLike[str], seed: int, out_path: str
     """
     cfg = DarknetCfg.from_file(cfg_path)
     out = write_darknet_weights(out_path, cfg, init_params(cfg, seed))
-    manifest: dict[str, Any] = {
-        "file": out.name,
-        "kind": "darknet-weights",
-        "sha256": sha256_file(out),
-        "bytes": out.stat().st_size,
-        "cfg": _rel(Path(cfg_path)),
-        "cfg_sha256": sha256_file(cfg_path),
+    _write_sidecar(out, "darknet-weights", cfg_path, {
         "param_count": cfg.param_count,
         "header_version": ".".join(str(v) for v in DEFAULT_VERSION),
         "seed": int(seed),
@@ -61,8 +63,7 @@ def init_weights_file(cfg_path: str | os.PathLike[str], seed: int, out_path: str
         "init": INIT_SCHEME,
         "note": "Seeded random weights for latency and parity work. NOT a trained detector: its boxes "
                 "mean nothing.",
-    }
-    write_json_atomic(sidecar_path(out), manifest)
+    })
     return out
 
 
@@ -88,21 +89,14 @@ def export_onnx_file(cfg_path: str | os.PathLike[str], weights_path: str | os.Pa
     trained = src.get("trained")
     out = export_onnx(cfg_path, weights_path, out_path, size=size, dynamic_size=dynamic_size, trained=trained,
                       weights_sha256=wsha)
-    manifest = {
-        "file": out.name,
-        "kind": "onnx",
-        "sha256": sha256_file(out),
-        "bytes": out.stat().st_size,
-        "cfg": _rel(Path(cfg_path)),
-        "cfg_sha256": sha256_file(cfg_path),
+    _write_sidecar(out, "onnx", cfg_path, {
         "weights": _rel(Path(weights_path)),
         "weights_sha256": wsha,
         "opset": OPSET,
         "input_size": "dynamic" if dynamic_size else "x".join(str(v) for v in (size or ())) or "cfg",
         "seed": src.get("seed"),
         "trained": trained,
-    }
-    write_json_atomic(sidecar_path(out), manifest)
+    })
     return out
 
 

@@ -22,8 +22,10 @@ Darknet ``.weights`` layout (AlexeyAB darknet, which OpenCV reads):
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -36,6 +38,9 @@ SUPPORTED_LAYERS = ("convolutional", "maxpool", "route", "shortcut", "upsample",
 SUPPORTED_ACTIVATIONS = ("linear", "leaky", "mish", "relu", "logistic")
 #: Batch-norm epsilon of darknet's inference path (``.000001f``), also used by OpenCV's importer.
 DARKNET_BN_EPS = 1e-6
+
+
+T = TypeVar("T", int, float)
 
 
 @dataclass(frozen=True)
@@ -84,27 +89,23 @@ class CfgSection:
         raw = self._raw(key)
         return default if raw is None else raw
 
-    def get_ints(self, key: str) -> list[int]:
-        """Comma-separated integer list option ``key`` (ValueError when absent or malformed)."""
+    def _get_list(self, key: str, convert: Callable[[str], T], what: str) -> list[T]:
         raw = self._raw(key)
         if raw is None:
             raise ValueError(f"[{self.type}] at line {self.line}: missing required option {key!r}")
         try:
-            return [int(v) for v in raw.split(",") if v.strip()]
+            return [convert(v) for v in raw.split(",") if v.strip()]
         except ValueError:
             raise ValueError(f"[{self.type}] at line {self.line}: option {key}={raw!r} is not a list "
-                             "of integers") from None
+                             f"of {what}") from None
+
+    def get_ints(self, key: str) -> list[int]:
+        """Comma-separated integer list option ``key`` (ValueError when absent or malformed)."""
+        return self._get_list(key, int, "integers")
 
     def get_floats(self, key: str) -> list[float]:
         """Comma-separated float list option ``key`` (ValueError when absent or malformed)."""
-        raw = self._raw(key)
-        if raw is None:
-            raise ValueError(f"[{self.type}] at line {self.line}: missing required option {key!r}")
-        try:
-            return [float(v) for v in raw.split(",") if v.strip()]
-        except ValueError:
-            raise ValueError(f"[{self.type}] at line {self.line}: option {key}={raw!r} is not a list "
-                             "of numbers") from None
+        return self._get_list(key, float, "numbers")
 
 
 @dataclass(frozen=True)
