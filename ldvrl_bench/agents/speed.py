@@ -1,6 +1,7 @@
 """Where a training step's time goes: env step vs action selection vs replay sampling vs gradient update.
 
-Run ``python -m ldvrl_bench.agents.speed [--json FILE] [--compile] [--ddpg]`` (a few minutes). Every
+Run ``python -m ldvrl_bench.agents.speed [--json FILE] [--compile] [--ddpg]`` (a few minutes);
+``--checkpoint`` measures only what a checkpoint costs (:func:`bench_checkpoint`). Every
 figure comes from :func:`ldvrl_runtime.timing.time_callable` (warm-up discarded, per-call samples),
 measuring the real agent's ``update`` on a full replay of random transitions with the paper's network.
 The update variants measured:
@@ -41,10 +42,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def random_replay(spec: FrameSpec, n: int, seed: int, action_shape: tuple[int, ...] = (),
-                  episode_len: int = 50) -> ReplayBuffer:
-    """A replay holding ``n`` transitions of random depth frames and boxes (episodes of ``episode_len``)."""
+                  episode_len: int = 50, capacity: int | None = None) -> ReplayBuffer:
+    """A replay (of ``capacity``, default ``n``) holding ``n`` transitions of random depth frames and boxes
+    (episodes of ``episode_len``)."""
     rng = np.random.default_rng(seed)
-    rb = ReplayBuffer(n, spec, action_shape=action_shape)
+    rb = ReplayBuffer(capacity or n, spec, action_shape=action_shape)
     base = rng.uniform(0.0, spec.max_depth_m, size=(64, spec.n_frames, spec.height, spec.width)).astype(np.float32)
 
     def obs(i: int) -> dict[str, np.ndarray]:
@@ -197,6 +199,67 @@ def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len:
     }
 
 
+def checkpoint_phase(phase: str, directory: str, transitions: int, capacity: int = 10_000) -> dict[str, Any]:
+    """One measurement of :func:`bench_checkpoint`, run in a fresh process (so that peak RSS is its own).
+
+    ``write``: the paper's DQN and a replay of ``capacity`` holding ``transitions`` random full-size depth
+    transitions (a run's state), then one timed checkpoint into ``directory``. ``resume``: the same
+    agent and an empty replay of ``capacity``, then the timed read of that checkpoint.
+    """
+    from pathlib import Path
+
+    from ldvrl_bench.agents.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
+    from ldvrl_runtime.provenance import peak_rss_bytes
+
+    spec = FrameSpec()
+    agent = DQNAgent(DQNConfig.paper(), spec)
+    root = Path(directory)
+    if phase == "write":
+        rb = random_replay(spec, transitions, seed=0, capacity=capacity)
+        t0 = time.perf_counter()
+        ck = write_checkpoint(root, "ckpt-000001", agent, rb, {"episode": 1})
+        seconds = time.perf_counter() - t0
+        files = json.loads((ck / "manifest.json").read_text(encoding="utf-8"))["files"]
+        return {"phase": phase, "transitions": len(rb), "seconds": seconds, "bytes": sum(files.values()),
+                "replay_frames_bytes": files["replay_frames.npy"], "peak_rss_bytes": peak_rss_bytes()}
+    if phase == "resume":
+        rb = ReplayBuffer(capacity, spec)
+        t0 = time.perf_counter()
+        read_checkpoint(latest_checkpoint(root), agent, rb)
+        seconds = time.perf_counter() - t0
+        return {"phase": phase, "transitions": len(rb), "seconds": seconds, "peak_rss_bytes": peak_rss_bytes()}
+    raise ValueError(f"phase must be write or resume, got {phase!r}")
+
+
+def bench_checkpoint(sizes: tuple[int, ...] = (1_050, 10_000), capacity: int = 10_000) -> dict[str, Any]:
+    """What a checkpoint costs (bytes, seconds) for a short run and a full replay, and resume's peak RSS
+    beside the peak RSS of the process that built the same state (a fresh run's), each in its own process."""
+    import subprocess
+    import sys
+    import tempfile
+
+    rows: list[dict[str, Any]] = []
+    for n in sizes:
+        with tempfile.TemporaryDirectory(prefix="ldvrl-ckpt-") as d:
+            res = {}
+            for phase in ("write", "resume"):
+                code = ("import json, sys; from ldvrl_bench.agents.speed import checkpoint_phase; "
+                        "print(json.dumps(checkpoint_phase(sys.argv[1], sys.argv[2], int(sys.argv[3]), "
+                        "int(sys.argv[4]))))")
+                out = subprocess.run([sys.executable, "-c", code, phase, d, str(n), str(capacity)],
+                                     capture_output=True, text=True, check=True).stdout
+                res[phase] = json.loads(out.strip().splitlines()[-1])
+            rows.append({"transitions": n, "capacity": capacity, "checkpoint_bytes": res["write"]["bytes"],
+                         "write_s": res["write"]["seconds"], "read_s": res["resume"]["seconds"],
+                         "fresh_peak_rss_bytes": res["write"]["peak_rss_bytes"],
+                         "resume_peak_rss_bytes": res["resume"]["peak_rss_bytes"]})
+            print(f"{n:6d} transitions: checkpoint {rows[-1]['checkpoint_bytes'] / 1e6:7.1f} MB, write "
+                  f"{rows[-1]['write_s']:.2f} s, read {rows[-1]['read_s']:.2f} s; peak RSS fresh "
+                  f"{rows[-1]['fresh_peak_rss_bytes'] / 2**20:.0f} MiB, resumed "
+                  f"{rows[-1]['resume_peak_rss_bytes'] / 2**20:.0f} MiB", flush=True)
+    return {"checkpoints": rows}
+
+
 def project(update_ms: float, env_ms: float, act_ms: float, steps: int, warmup_steps: int = 1000,
             updates_per_step: float = 1.0) -> float:
     """Seconds of a run with ``steps`` training steps: warm-up env steps + (env + act + update) per step."""
@@ -209,8 +272,12 @@ def main() -> None:
     ap.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile)")
     ap.add_argument("--ddpg", action="store_true", help="also time the DDPG update")
     ap.add_argument("--min-time", type=float, default=3.0, help="seconds of timed updates per variant")
+    ap.add_argument("--checkpoint", action="store_true", help="only measure checkpoint size, time and resume RSS")
     args = ap.parse_args()
-    res = run(compile_nets=args.compile, ddpg=args.ddpg, min_time_s=args.min_time)
+    if args.checkpoint:
+        res = bench_checkpoint()
+    else:
+        res = run(compile_nets=args.compile, ddpg=args.ddpg, min_time_s=args.min_time)
     if args.json:
         write_json_atomic(args.json, result_record("agents-speed", res, config=vars(args), seed=0))
     else:
