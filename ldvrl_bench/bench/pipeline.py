@@ -285,6 +285,27 @@ def _row_result(prep: _Prepared | None, row: PipelineRow, error: str | None) -> 
             "samples_ms": summ["samples_ms"]}
 
 
+def build_row(row: PipelineRow, sample: Any, threads: int, workdir: Path, seed: int = 0) -> TimedTracker:
+    """A ready decision-maker for one row: untrained network, its policy backend, its detector, the frames.
+
+    Args:
+        row: the row.
+        sample: the recorded frames (a ``FrameSample`` with one target id).
+        threads: threads for ORT / OpenCV (torch's are the caller's).
+        workdir: where the ORT rows' exported models are written.
+        seed: network and YOLO weights seed.
+    """
+    ids = np.unique(sample.target_ids)
+    if ids.size != 1:
+        raise ValueError(f"the frame sample has target ids {ids.tolist()}; the seg detector needs exactly one")
+    p = row.pipeline
+    spec = FrameSpec(input_kind=p.frames)
+    net = untrained_network(p, spec, seed)
+    detector = build_detector(row, int(ids[0]), threads, seed)
+    return TimedTracker(detector, build_policy(row, net, threads, workdir), spec, ActionSpeeds(),
+                        _frames_for(sample, p, detector.input_kind.value))
+
+
 def run_pipeline_bench(rows: Sequence[PipelineRow] | None = None, *, threads: int = 1,
                        timing: PipelineTiming | None = None, sample: Any = None, seed: int = 0,
                        floor: bool = True, quick_floor: bool = False,
@@ -314,19 +335,13 @@ def run_pipeline_bench(rows: Sequence[PipelineRow] | None = None, *, threads: in
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     say = progress or (lambda _: None)
     sample = sample if sample is not None else load_sample()
-    target_ids = np.unique(sample.target_ids)
     prepared: list[_Prepared | None] = []
     errors: list[str | None] = []
     with _threads(threads), tempfile.TemporaryDirectory(prefix="ldvrl-pipeline-") as tmp:
         for row in rows:
             say(f"building {row.label}")
             try:
-                p = row.pipeline
-                spec = FrameSpec(input_kind=p.frames)
-                net = untrained_network(p, spec, seed)
-                detector = build_detector(row, int(target_ids[0]), threads, seed)
-                decide = TimedTracker(detector, build_policy(row, net, threads, Path(tmp)), spec, ActionSpeeds(),
-                                      _frames_for(sample, p, detector.input_kind.value))
+                decide = build_row(row, sample, threads, Path(tmp), seed)
                 for _ in range(timing.warmup):
                     decide()
                 prepared.append(_Prepared(row, decide))
