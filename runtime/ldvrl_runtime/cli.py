@@ -142,6 +142,7 @@ def _print_summary(s: dict[str, Any], title: str) -> None:
         t.add_row(f"{name} p50 / p99 ms", f"{v['p50_ms']:.3f} / {v['p99_ms']:.3f}")
     faults = {k: v for k, v in s["faults"].items() if v}
     t.add_row("frame faults", ", ".join(f"{k} {v}" for k, v in faults.items()) or "none")
+    t.add_row("process RSS now / peak (MB)", f"{s['rss_mb']:.0f} / {s['peak_rss_mb']:.0f}")
     Console().print(t)
 
 
@@ -165,7 +166,7 @@ def run(
     from ldvrl_runtime.io import make_sink
     from ldvrl_runtime.pipeline import Tracker, serve
     from ldvrl_runtime.policy import OnnxPolicy
-    from ldvrl_runtime.provenance import result_record, write_json_atomic
+    from ldvrl_runtime.provenance import peak_rss_bytes, result_record, rss_bytes, write_json_atomic
 
     seed_list = parse_seeds(seeds)
     if out is not None and out.exists():
@@ -180,6 +181,9 @@ def run(
     with bar_ctx, snk:
         records = serve(src, tracker, snk, detector_for=make_detector, on_episode=advance)
     summary = summarize(records, tracker.report(), outcomes_from=outcomes_from)
+    # the whole process: ORT, the detector, the source (the simulator's PyBullet too, when it is the source)
+    summary["rss_mb"] = round(rss_bytes() / 2**20, 1)
+    summary["peak_rss_mb"] = round(max(peak_rss_bytes(), rss_bytes()) / 2**20, 1)
     config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
               "sink": sink, "threads": threads}
     results = {**summary, "policy": policy.describe(), "source": src.describe(), "sink": snk.describe(),
