@@ -20,7 +20,7 @@ import os
 import pickle
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -31,6 +31,9 @@ from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.detectors.model_files import update_dir_manifest
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic
 from ldvrl_runtime.frames import FrameSpec
+
+if TYPE_CHECKING:  # training imports this module
+    from ldvrl_bench.agents.training import RunConfig
 
 AgentConfig = DQNConfig | DDPGConfig
 #: algorithm name -> (config class, agent class)
@@ -80,7 +83,7 @@ def load_torch_file(path: Path, what: str = "model file") -> Any:
         raise ValueError(f"{what} is corrupt or truncated: {path} ({type(e).__name__}: {e})") from e
 
 
-def save_model(path: Path, agent: Agent, run_config: Any, spec: FrameSpec, episode: int,
+def save_model(path: Path, agent: Agent, run_config: RunConfig, spec: FrameSpec, episode: int,
                env_config: dict[str, Any] | None = None) -> None:
     """The deployable policy: weights + the configs needed to rebuild the network and its env (atomic)."""
     save_torch_file({"algo": agent.algo, "agent_config": agent.config.to_dict(),

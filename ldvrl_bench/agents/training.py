@@ -287,6 +287,10 @@ def training_episode(s: _Session, exploration_name: str) -> dict[str, Any]:
     }
 
 
+#: Progress-bar names of the exploration values.
+_SHORT = {"epsilon": "eps", "noise_std": "noise"}
+
+
 class EpisodeLog:
     """episodes.csv (appended per episode), TensorBoard scalars and the progress bar."""
 
@@ -301,11 +305,15 @@ class EpisodeLog:
             from torch.utils.tensorboard import SummaryWriter
 
             self.writer = SummaryWriter(log_dir=str(out / "tb"), purge_step=len(rows) if resume else None)
+        self.rc, self.progress = rc, progress
         self.bar: Any = None
-        if progress:
+
+    def start_progress(self) -> None:
+        """Show the episode progress bar (after the warm-up's own bar)."""
+        if self.progress and self.bar is None:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=rc.episodes, initial=len(rows), desc=f"train {rc.algo}", unit="ep",
+            self.bar = tqdm(total=self.rc.episodes, initial=len(self.rows), desc=f"train {self.rc.algo}", unit="ep",
                             dynamic_ncols=True)
 
     def rewrite(self) -> None:
@@ -332,7 +340,8 @@ class EpisodeLog:
             recent = self.rows[-20:]
             self.bar.set_postfix(ret=row["return"], len=row["length"],
                                  succ=f"{np.mean([int(x['success']) for x in recent]):.2f}",
-                                 **{self.exploration_name[:5]: row[self.exploration_name]}, refresh=False)
+                                 **{_SHORT.get(self.exploration_name, self.exploration_name):
+                                    row[self.exploration_name]}, refresh=False)
             self.bar.update(1)
 
     def close(self) -> None:
@@ -448,6 +457,7 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
     try:
         if not s.loop["warmup_done"]:
             warm_up(s, progress)
+        log.start_progress()
         while s.loop["episode"] < rc.episodes:
             log.add(training_episode(s, agent.exploration_name))
             if stop_after_episodes is not None and s.loop["episode"] >= stop_after_episodes:
