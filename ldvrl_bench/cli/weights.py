@@ -15,8 +15,6 @@ from ldvrl_runtime.detectors.model_files import regenerate_command
 weights_app = typer.Typer(no_args_is_help=True,
                           help="Model files: the shipped ones, YOLO cfgs, seeded (untrained) darknet weights, ONNX "
                                "export.")
-#: The YOLO architectures of the shipped cfgs.
-ARCHITECTURES = ("yolov4-tiny", "yolov4")
 
 
 @contextlib.contextmanager
@@ -132,10 +130,14 @@ def ensure(
     seed: int = typer.Option(0, min=0, help="Weights seed."),
 ) -> None:
     """Generate (if missing or stale) seeded weights + ONNX for a shipped cfg in the cache (see `weights shipped`)."""
+    from ldvrl_bench.yolo.cfgs import ARCHITECTURES, CLASS_COUNTS
     from ldvrl_bench.yolo.files import ensure_model
 
     if arch not in ARCHITECTURES:
         raise ValueError(f"--arch must be one of {', '.join(ARCHITECTURES)}, got {arch!r}")
+    if classes not in CLASS_COUNTS:
+        raise ValueError(f"--classes must be one of {', '.join(map(str, CLASS_COUNTS))} (the shipped cfgs), "
+                         f"got {classes}")
     with _named_files():
         files = ensure_model(arch, classes, input_kind, seed=seed)
     typer.echo(json.dumps({"cfg": str(files.cfg), "weights": str(files.weights), "onnx": str(files.onnx)}, indent=2))

@@ -122,3 +122,5 @@ def test_shipped_lists_the_checkout_files_and_the_cache(monkeypatch, tmp_path):
 def test_ensure_names_the_valid_architectures():
     res = runner.invoke(app, ["weights", "ensure", "--arch", "yolov9"])
     assert res.exit_code == 2 and res.output.strip() == "error: --arch must be one of yolov4-tiny, yolov4, got 'yolov9'"
+    res = runner.invoke(app, ["weights", "ensure", "--classes", "3"])
+    assert res.exit_code == 2 and "--classes must be one of 1, 80 (the shipped cfgs), got 3" in res.output

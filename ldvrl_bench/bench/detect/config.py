@@ -19,7 +19,13 @@ from ldvrl_bench.yolo.files import ModelFiles, ensure_model, export_onnx_file
 from ldvrl_runtime import paths
 from ldvrl_runtime.detectors.base import Detector
 from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file
-from ldvrl_runtime.detectors.registry import YOLO_BACKENDS, DetectorOptions, build_detector, detector_names
+from ldvrl_runtime.detectors.registry import (
+    SHIPPED_CLASSES,
+    YOLO_BACKENDS,
+    DetectorOptions,
+    build_detector,
+    detector_names,
+)
 from ldvrl_runtime.detectors.yolo_layout import check_net_size
 from ldvrl_runtime.frames import INPUT_KINDS
 from ldvrl_runtime.provenance import usable_cpus
@@ -98,8 +104,8 @@ class DetectConfig:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1:
             raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
-        if self.classes not in (1, 80) and self.cfg is None:
-            raise ValueError(f"classes must be 1 or 80 (the shipped cfgs), got {self.classes!r}")
+        if self.classes not in SHIPPED_CLASSES and self.cfg is None:
+            raise ValueError(f"classes must be one of {SHIPPED_CLASSES} (the shipped cfgs), got {self.classes!r}")
         if self.weights is not None and self.cfg is None:
             raise ValueError("--weights needs --cfg (the cfg the weights belong to)")
         check_net_size(*self.size)
