@@ -20,9 +20,11 @@ import numpy as np
 
 from ldvrl_bench.agents.baselines import BASELINES, make_policy
 from ldvrl_bench.agents.envs import make_env
-from ldvrl_bench.agents.episodes import EpisodePolicy, run_episode
+from ldvrl_bench.agents.episodes import EpisodePolicy, ObservationPolicy, run_episode
 from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.training import RunConfig, eval_env_seed
+from ldvrl_runtime.frames import FrameSpec
+from ldvrl_runtime.policy import Policy
 
 POLICIES = BASELINES
 METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
@@ -109,7 +111,8 @@ def baseline_source(policy: str, env: str, env_kwargs: dict[str, Any], input_kin
 
 def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, episodes: int = 20,
              seeds: Sequence[int] = (0,), env: str = "uav", env_kwargs: dict[str, Any] | None = None,
-             input_kind: str = "depth", n_boot: int = 10_000, progress: bool = False) -> dict[str, Any]:
+             input_kind: str = "depth", n_boot: int = 10_000, progress: bool = False,
+             policies: Sequence[tuple[str, Policy, FrameSpec]] = ()) -> dict[str, Any]:
     """Evaluate trained runs (greedy) or a baseline on held-out episodes.
 
     Args:
@@ -123,6 +126,9 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
         input_kind: observation kind for baselines.
         n_boot: bootstrap resamples.
         progress: show a progress bar.
+        policies: (name, policy, frame spec) of runtime ``Policy`` objects (torch ``TorchPolicy``, ONNX
+            ``OnnxPolicy``) to fly in ``env`` / ``env_kwargs``, e.g. to compare an exported model with its
+            source run on the same episodes.
 
     Returns:
         {"pooled": summary over every episode, "per_source": [{"source", "summary"}], "episodes": records}.
@@ -130,8 +136,9 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     Raises:
         ValueError: if neither or both of ``runs``/``policy`` are given, or a run has no model.
     """
-    if bool(runs) == bool(policy):
-        raise ValueError("give either run directories or a baseline policy (random/servo), not both/neither")
+    if bool(runs) + bool(policy) + bool(policies) != 1:
+        raise ValueError("give either run directories, a baseline policy (random/servo) or runtime policies, "
+                         "not several/neither")
     if policy and policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if episodes < 1:
@@ -143,6 +150,9 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     for run in runs:
         model = model_file_of(run)
         sources.append((str(run), lambda model=model: model_source(model)))  # type: ignore[misc]
+    for label, runtime_policy, spec in policies:
+        sources.append((label, lambda p=runtime_policy, spec=spec: (  # type: ignore[misc]
+            make_env(env, env_kwargs or {}, spec.input_kind), ObservationPolicy(p, spec))))
     if policy:
         first_seed = int(seeds[0])
         sources.append((policy, lambda: baseline_source(policy, env, env_kwargs or {}, input_kind, first_seed)))

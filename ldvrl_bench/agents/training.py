@@ -41,10 +41,9 @@ from ldvrl_bench.agents.protocol import Agent
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic
-from ldvrl_runtime.frames import FrameSpec
+from ldvrl_runtime.frames import INPUT_KINDS, FrameSpec
 from ldvrl_runtime.provenance import peak_rss_bytes, read_json_key, result_record
 
-INPUT_KINDS = ("depth", "rgb")
 #: CSV columns that measure time (differ between otherwise identical runs).
 TIME_FIELDS = ("env_s", "update_s", "act_s", "wall_s")
 #: Column names of the exploration value in runs written before it was named per algorithm.

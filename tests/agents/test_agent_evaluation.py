@@ -109,3 +109,20 @@ def test_curve_helpers():
     np.testing.assert_allclose(mean, [2.0, 3.0])
     assert np.all(lo < mean) and np.all(hi > mean)
     assert t95(2) == pytest.approx(4.303) and t95(100) == 1.96
+
+
+def test_runtime_policies_evaluate_like_their_run(tmp_path):
+    from ldvrl_bench.agents.model_io import load_model
+
+    cfg = DQNConfig(learning_starts=20, buffer_size=200, batch_size=4, network=NetworkConfig(fc_dims=(16,)))
+    train(RunConfig(episodes=2, seed=0, env="toy", env_kwargs=TINY_ENV, torch_threads=1, tensorboard=False),
+          cfg, tmp_path / "r", progress=False)
+    agent, rec = load_model(tmp_path / "r" / "model.pt")
+    by_run = evaluate([tmp_path / "r"], episodes=3, seeds=[2], n_boot=100)
+    by_policy = evaluate(policies=[("torch", agent.as_policy(), agent.spec)], env="toy",
+                         env_kwargs=rec["env_config"], episodes=3, seeds=[2], n_boot=100)
+    strip = [{k: v for k, v in r.items() if k != "source"} for r in by_run["episodes"]]
+    assert strip == [{k: v for k, v in r.items() if k != "source"} for r in by_policy["episodes"]]
+    assert by_policy["per_source"][0]["source"] == "torch"
+    with pytest.raises(ValueError, match="not several"):
+        evaluate([tmp_path / "r"], policies=[("torch", agent.as_policy(), agent.spec)])
