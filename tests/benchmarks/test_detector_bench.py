@@ -24,7 +24,6 @@ import numpy as np
 import pytest
 
 from ldvrl_bench.bench.detect import DetectConfig, build_row_detector
-from ldvrl_bench.bench.frames_sample import default_sample, load_sample
 
 # One thread: on this shared 2-core machine a second thread did not lower latency for either network or backend
 # (interleaved YOLOv4 128x96: ORT 80.7 vs 82.2 ms, OpenCV 105.5 vs 106.9 ms for 1 vs 2 threads). ORT's workers
@@ -46,20 +45,12 @@ CASES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def sample():
-    path = default_sample()
-    if not path.is_file():
-        pytest.fail(f"{path} missing: ldvrl-bench dataset record --out {path}")
-    return load_sample(path)
-
-
 @pytest.mark.parametrize("method, kind, backend", CASES, ids=["seg" if c[0] == "seg" else "/".join(c) for c in CASES])
-def test_detect_latency(benchmark, sample, method, kind, backend):
+def test_detect_latency(benchmark, shipped_sample, method, kind, backend):
     cfg = DetectConfig(method=method, input_kind="depth" if kind == "segmentation" else kind, backend=backend,
                        threads=THREADS)
-    det = build_row_detector(cfg, sample)
-    frames = sample.frames(det.input_kind.value)
+    det = build_row_detector(cfg, shipped_sample)
+    frames = shipped_sample.frames(det.input_kind.value)
     next_frame = itertools.cycle(frames).__next__
     heavy = method == "yolov4"
     benchmark.extra_info.update(det.describe())

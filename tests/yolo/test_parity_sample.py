@@ -10,25 +10,16 @@ from __future__ import annotations
 import pytest
 
 from ldvrl_bench.bench.detect import DetectConfig, parity_report
-from ldvrl_bench.bench.frames_sample import default_sample, load_sample
-
-
-@pytest.fixture(scope="module")
-def sample():
-    path = default_sample()
-    if not path.is_file():
-        pytest.fail(f"{path} is missing: ldvrl-bench dataset record --out {path}")
-    return load_sample(path)
 
 
 @pytest.mark.parametrize("kind", ["depth", "rgb"])
-def test_yolov4_tiny_boxes_agree_within_1px_on_the_sample(tmp_path, sample, kind):
+def test_yolov4_tiny_boxes_agree_within_1px_on_the_sample(tmp_path, shipped_sample, kind):
     cfg = DetectConfig(method="yolov4-tiny", input_kind=kind, threads=1)
-    rep = parity_report(cfg, sample, conf_threshold=0.1, generated_dir=tmp_path)
-    assert rep["frames"] == len(sample)
+    rep = parity_report(cfg, shipped_sample, conf_threshold=0.1, generated_dir=tmp_path)
+    assert rep["frames"] == len(shipped_sample)
     assert rep["count_mismatches"] == 0
     assert rep["max_box_diff_px"] <= 1.0
     assert rep["max_top1_diff_px"] <= 1.0
     assert rep["max_raw_abs_diff"] < 1e-3
     assert rep["max_confidence_diff"] < 1e-4
-    assert rep["boxes_compared"] >= 2 * len(sample)  # many boxes per frame were compared
+    assert rep["boxes_compared"] >= 2 * len(shipped_sample)  # many boxes per frame were compared
