@@ -25,34 +25,15 @@ from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.training import RunConfig, eval_env_seed
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.policy import Policy
+from ldvrl_runtime.stats import bootstrap_ci
 
 POLICIES = BASELINES
 METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
 _METRIC_FIELDS = {"success_rate": "success", "mean_length": "length", "mean_return": "return",
                   "collision_rate": "collision", "lost_rate": "lost"}
+__all__ = ["METRICS", "POLICIES", "bootstrap_ci", "evaluate", "model_file_of", "summarize"]
 #: An evaluation source: (name, builder of (env, policy)).
 Source = tuple[str, Callable[[], tuple[gym.Env[Any, Any], EpisodePolicy]]]
-
-
-def bootstrap_ci(values: Sequence[float] | np.ndarray, *, n_boot: int = 10_000, confidence: float = 0.95,
-                 seed: int = 0) -> tuple[float, float]:
-    """Percentile-bootstrap confidence interval of the mean of ``values``.
-
-    Raises:
-        ValueError: if ``values`` is empty, ``n_boot`` < 1 or ``confidence`` is not in (0, 1).
-    """
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
-        raise ValueError("bootstrap_ci needs at least one value")
-    if n_boot < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
-    alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
 
 
 def summarize(records: Sequence[dict[str, Any]], *, n_boot: int = 10_000, seed: int = 0) -> dict[str, Any]:
