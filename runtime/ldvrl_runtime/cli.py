@@ -59,11 +59,22 @@ def _version(value: bool) -> None:
     raise typer.Exit()
 
 
+def shipped_or_given(path: Path, folder: str) -> Path:
+    """``path``, or the shipped file of that name when ``path`` does not exist (an installed package run from
+    anywhere: ``--model weights/dqn.onnx`` finds ``<prefix>/share/ldvrl-bench/weights/dqn.onnx``)."""
+    if path.exists():
+        return path
+    from ldvrl_runtime import paths
+
+    shipped = paths.shipped_dir(folder) / path.name
+    return shipped if shipped.is_file() else path
+
+
 def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int]) -> tuple[Any, str]:
     """(the Source, where outcomes come from: "closed_loop" or "recording")."""
     from ldvrl_runtime.io import RecordedSource, source_factory
 
-    p = Path(source)
+    p = shipped_or_given(Path(source), "datasets") if source.endswith(".npz") else Path(source)
     if p.suffix == ".npz" or p.is_file():
         rec = RecordedSource(p, episodes)
         if rec.recording.spec != policy.spec:
@@ -171,6 +182,7 @@ def run(
     seed_list = parse_seeds(seeds)
     if out is not None and out.exists():
         raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
+    model = shipped_or_given(model, "weights")
     policy = OnnxPolicy(model, intra_op_threads=threads)
     make_detector, fixed_detector = _detector_maker(detector, policy, threads)
     src, outcomes_from = _open_source(source, policy, episodes, seed_list)

@@ -85,7 +85,7 @@ class OnnxPolicy:
 
     def __init__(self, path: str | os.PathLike[str], *, intra_op_threads: int = 1,
                  allow_spinning: bool = False) -> None:
-        from ldvrl_runtime.detectors.model_files import verify_model_file
+        from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
         from ldvrl_runtime.ort_session import open_session, session_options
 
         p = Path(path)
@@ -94,6 +94,7 @@ class OnnxPolicy:
             raise ValueError(f"model file not found: {p}; export one with `{hint}`")
         if p.stat().st_size == 0:
             raise ValueError(f"model file {p} is empty (0 bytes); export it again with `{hint}`")
+        check_not_pointer(p, "an ONNX model", hint)
         opts = session_options(intra_op_threads=intra_op_threads, allow_spinning=allow_spinning)
         self.file_check = verify_model_file(p, hint)
         self.session = open_session(p, opts)

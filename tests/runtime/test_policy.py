@@ -132,3 +132,8 @@ def test_checksum_mismatch_against_the_sidecar(tmp_path):
     (tmp_path / "dqn.onnx.manifest.json").write_text(json.dumps({"sha256": "cd" * 32}))
     with pytest.raises(ValueError, match=r"does not match its sidecar dqn.onnx.manifest.json"):
         OnnxPolicy(path)
+
+
+def test_a_git_lfs_pointer_says_how_to_fetch_it(tmp_path):
+    msg = _bad(tmp_path, b"version https://git-lfs.github.com/spec/v1\noid sha256:abc\nsize 123\n")
+    assert "is a git-LFS pointer" in msg and "git lfs pull" in msg and "ldvrl-bench export" in msg

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from importlib import metadata
+from pathlib import Path
 
 import pytest
 from policy_models import linear_policy_bytes, steering_weights, write_policy
@@ -140,3 +141,18 @@ def test_parse_seeds():
     assert parse_seeds("0-2,5") == [0, 1, 2, 5]
     with pytest.raises(ValueError, match="non-negative"):
         parse_seeds("-1")
+
+
+def test_a_missing_relative_path_falls_back_to_the_shipped_file(tmp_path, monkeypatch):
+    from ldvrl_runtime import paths
+    from ldvrl_runtime.cli import shipped_or_given
+
+    shipped = tmp_path / "share"
+    (shipped / "weights").mkdir(parents=True)
+    write_policy(shipped / "weights" / "dqn.onnx")
+    monkeypatch.setattr(paths, "shipped_dir", lambda folder: shipped / folder)
+    monkeypatch.chdir(tmp_path)
+    assert shipped_or_given(Path("weights/dqn.onnx"), "weights") == shipped / "weights" / "dqn.onnx"
+    assert shipped_or_given(Path("weights/other.onnx"), "weights") == Path("weights/other.onnx")
+    local = write_policy(tmp_path / "dqn.onnx")
+    assert shipped_or_given(Path("dqn.onnx"), "weights") == Path("dqn.onnx") and local.exists()
