@@ -8,7 +8,7 @@ editable install of this checkout stays invisible. What the commands find must t
 files: the shipped cfgs, sample, DQN and manifest (``<venv>/share/ldvrl-bench``), and the cache for what they
 generate (``$LDVRL_CACHE_DIR``).
 
-Takes ~30-60 s (the wheel build, one YOLOv4-tiny export, one evaluation episode); marked slow.
+Takes ~35 s (the wheel build, one YOLOv4-tiny export, one evaluation episode, two ldvrl-run runs); marked slow.
 """
 
 from __future__ import annotations
@@ -111,4 +111,26 @@ def test_evaluate_runs_the_shipped_model_from_outside_the_checkout(installed):
                _env(installed), timeout=600)
     result = json.loads(res.stdout[res.stdout.index("{"):])  # pybullet prints a banner line first
     assert result["episodes"] == 1 and 0.0 <= result["success_rate"] <= 1.0
+    assert list(installed["outside"].iterdir()) == []
+
+
+def test_ldvrl_run_serves_the_shipped_onnx_on_the_shipped_recording_and_the_sim(installed):
+    """The deployable half installed: the shipped ONNX model (manifest-checked), the shipped recording, and
+    the simulator source found through the installed ``ldvrl_runtime.sources`` entry point."""
+    env = _env(installed)
+    info = json.loads(_run([str(installed["bin"] / "ldvrl-bench"), "weights", "shipped", "--json"],
+                           installed["outside"], env).stdout)
+    if "dqn.onnx" not in info["files"]:
+        pytest.skip("weights/dqn.onnx is not shipped in this tree")
+    model = info["files"]["dqn.onnx"]
+    rec = Path(info["datasets_dir"]) / "dqn-episodes.npz"
+    run = str(installed["bin"] / "ldvrl-run")
+    if rec.is_file():
+        out = json.loads(_run([run, "--model", model, "--source", str(rec), "--sink", "null", "--json",
+                               "--no-progress"], installed["outside"], env).stdout)
+        assert out["episodes"] >= 1 and out["policy"]["checked_against_manifest"] is True
+    res = _run([run, "--model", model, "--episodes", "1", "--sink", "null", "--json", "--no-progress"],
+               installed["outside"], env)
+    out = json.loads(res.stdout[res.stdout.index("{"):])
+    assert out["episodes"] == 1 and 0.0 <= out["success_rate"] <= 1.0
     assert list(installed["outside"].iterdir()) == []
