@@ -280,3 +280,18 @@ def test_serve_refuses_frames_outside_an_episode():
     tr, _ = make_tracker()
     with pytest.raises(ValueError, match="before its first EpisodeStart"):
         serve([frame(0.1, 1.0)], tr, NullSink())
+
+
+def test_an_rgb_policy_gets_normalised_rgb_frames_and_refuses_float_rgb():
+    spec = FrameSpec(width=W, height=H, n_frames=2, input_kind="rgb")
+    pol = SpyPolicy()
+    tr = Tracker(SegMaskDetector(target_id=TARGET), pol, spec, ActionSpeeds())
+    red = np.zeros((H, W, 3), np.uint8)
+    red[..., 0] = 255
+    tr.push(Frame(0.1, rgb=red, seg=seg_with_target()))
+    assert tr.push(Frame(0.2, rgb=red.astype(np.float32), seg=seg_with_target())) is False
+    tr.decide()
+    frames = pol.seen[-1][0]
+    assert frames.shape == (6, H, W)  # 2 frames x 3 channels, frame-major
+    assert [float(c.mean()) for c in frames] == [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+    assert tr.faults["bad_dtype"] == 1

@@ -156,3 +156,17 @@ def test_a_missing_relative_path_falls_back_to_the_shipped_file(tmp_path, monkey
     assert shipped_or_given(Path("weights/other.onnx"), "weights") == Path("weights/other.onnx")
     local = write_policy(tmp_path / "dqn.onnx")
     assert shipped_or_given(Path("dqn.onnx"), "weights") == Path("dqn.onnx") and local.exists()
+
+
+SHIPPED_ONNX = Path(__file__).resolve().parents[2] / "weights" / "dqn.onnx"
+SHIPPED_RECORDING = Path(__file__).resolve().parents[2] / "datasets" / "dqn-episodes.npz"
+
+
+@pytest.mark.skipif(not SHIPPED_ONNX.is_file(), reason="weights/dqn.onnx is not exported yet")
+def test_the_shipped_model_replays_the_shipped_recording():
+    res = run("--model", SHIPPED_ONNX, "--source", SHIPPED_RECORDING, "--json", "--no-progress")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip (docs/runtime.md)
+    assert out["compared_decisions"] == 243 and out["agreement"] >= 0.99
+    assert out["policy"]["checked_against_manifest"] is True
