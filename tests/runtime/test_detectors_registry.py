@@ -83,6 +83,14 @@ def test_yolo_files_default_to_the_shipped_cfg_and_the_cache(tmp_path, monkeypat
         build_detector("yolov4", DetectorOptions(backend="opencv"))
 
 
+def test_a_given_cfg_without_generated_files_names_the_init_and_export_commands(micro_rgb, tmp_path, monkeypatch):
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=r"micro-rgb\.seed0\.onnx.*`ldvrl-bench weights export-onnx --cfg CFG"):
+        build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", cfg=str(micro_rgb["cfg"])))
+    with pytest.raises(FileNotFoundError, match=r"`ldvrl-bench weights init --cfg .*micro-rgb\.cfg --seed 0 --out "):
+        build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", backend="opencv", cfg=str(micro_rgb["cfg"])))
+
+
 def test_yolo_on_given_files_for_both_backends(micro_rgb):
     ort_det = build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", onnx=str(micro_rgb["onnx"]), threads=1,
                                                             size=(256, 160)))

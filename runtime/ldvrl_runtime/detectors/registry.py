@@ -26,6 +26,7 @@ from pathlib import Path
 
 from ldvrl_runtime import paths
 from ldvrl_runtime.detectors.base import Detector, InputKind
+from ldvrl_runtime.detectors.model_files import regenerate_command
 from ldvrl_runtime.detectors.segmask import SegMaskDetector
 from ldvrl_runtime.frames import INPUT_KINDS
 
@@ -211,14 +212,16 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
 
             wpath = Path(options.weights) if options.weights is not None else weights
             if options.weights is None and not wpath.is_file():
-                raise FileNotFoundError(f"generated {arch} weights not found: {wpath}; create them with `{ensure}`")
+                make = ensure if options.cfg is None else regenerate_command("weights", cfg=cfg, path=wpath)
+                raise FileNotFoundError(f"generated {arch} weights not found: {wpath}; create them with `{make}`")
             return DarknetYoloDetector(cfg, wpath, size=options.size, threads=options.threads,
                                        winograd=options.winograd, conf_threshold=options.conf_threshold)
         from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 
         opath = Path(options.onnx) if options.onnx is not None else onnx
         if options.onnx is None and not opath.is_file():
-            raise FileNotFoundError(f"generated {arch} ONNX model not found: {opath}; create it with `{ensure}`")
+            make = ensure if options.cfg is None else regenerate_command("onnx", path=opath)
+            raise FileNotFoundError(f"generated {arch} ONNX model not found: {opath}; create it with `{make}`")
         return OnnxYoloDetector(opath, size=options.size, intra_op_threads=options.threads,
                                 graph_optimization_level=options.graph_optimization_level,
                                 allow_spinning=options.allow_spinning, conf_threshold=options.conf_threshold)
