@@ -11,7 +11,7 @@ import numpy as np
 import pybullet as p
 
 from ldvrl_bench.sim import EnvConfig, TrackingEnv
-from ldvrl_bench.sim.world import vertical_fov_deg
+from ldvrl_bench.sim.world import view_matrix
 
 
 def rss_bytes() -> int:
@@ -24,12 +24,6 @@ def rss_bytes() -> int:
     except OSError:
         pass
     return 0
-
-
-def _view_matrix(eye: np.ndarray, yaw: float, pitch: float, client: int) -> list[float]:
-    fwd = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
-    up = np.array([-np.sin(pitch) * np.cos(yaw), -np.sin(pitch) * np.sin(yaw), np.cos(pitch)])
-    return p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=client)
 
 
 def bench_env(steps: int = 300, seed: int = 0, config: EnvConfig | None = None,
@@ -68,9 +62,8 @@ def bench_env(steps: int = 300, seed: int = 0, config: EnvConfig | None = None,
     # poses the env chunk rendered), so that a change in machine load hits both sides alike.
     assert env.world is not None
     client = env.world.client
-    vfov = vertical_fov_deg(cfg.fov_deg, cfg.frame_width, cfg.frame_height)
-    proj = p.computeProjectionMatrixFOV(vfov, cfg.frame_width / cfg.frame_height, cfg.near_plane_m,
-                                        cfg.max_depth_m * 1.05, physicsClientId=client)
+    proj = env.world.projection_matrix(cfg.frame_width, cfg.frame_height, cfg.fov_deg, cfg.near_plane_m,
+                                       cfg.max_depth_m)  # the env's own camera
     episodes = 0
     frames = 0
     env_s = 0.0
@@ -91,7 +84,7 @@ def bench_env(steps: int = 300, seed: int = 0, config: EnvConfig | None = None,
         env.pose_log = None
         frames += len(poses)  # resets render frames too: every frame the env drew counts
         client = env.world.client
-        views = [_view_matrix(eye, yaw, pitch, client) for eye, yaw, pitch in poses]
+        views = [view_matrix(eye, yaw, pitch, client) for eye, yaw, pitch in poses]
         t0 = time.perf_counter()
         for view in views:
             p.getCameraImage(cfg.frame_width, cfg.frame_height, view, proj, shadow=0,

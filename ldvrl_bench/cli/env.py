@@ -18,7 +18,9 @@ def rollout(
     policy: str = typer.Option("servo", help="Reference policy: random or servo."),
     episodes: int = typer.Option(5, min=1, help="Episodes to run."),
     seed: int = typer.Option(0, help="Seed of the first episode (episode i uses seed + i)."),
-    gif: Path | None = typer.Option(None, help="Write an animation of the first episode (depth | seg | chase)."),
+    gif: Path | None = typer.Option(None, help="Write an animation of the first episode (depth | seg | chase) to "
+                                    "this .gif file, e.g. runs/servo.gif."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --gif file."),
     as_json: bool = typer.Option(False, "--json", help="Print per-episode results and the summary as JSON."),
 ) -> None:
     """Run a reference policy; print per-episode length, return and outcome."""
@@ -26,11 +28,13 @@ def rollout(
     from ldvrl_bench.agents.episodes import run_episode
     from ldvrl_bench.sim import TrackingEnv
     from ldvrl_bench.sim.video import episode_frame, write_gif
+    from ldvrl_runtime.fileio import check_new_file
 
-    try:
-        pol = make_policy(policy, seed=seed)
-    except ValueError as e:
-        raise typer.BadParameter(str(e), param_hint="--policy") from e
+    if gif is not None:  # before the episodes: a refusal costs nothing
+        if gif.suffix.lower() != ".gif":
+            raise ValueError(f"--gif must name a .gif file, got {str(gif)!r}")
+        check_new_file(gif, force=force, option="--gif")
+    pol = make_policy(policy, seed=seed)  # an unknown name is a ValueError naming the valid ones
     env = TrackingEnv(obs_mode="full" if gif else "depth", render_mode="rgb_array" if gif else None)
     rows = []
     frames: list[np.ndarray] = []
@@ -71,12 +75,17 @@ def rollout(
 
 @env_app.command("map")
 def map_cmd(
-    out: Path = typer.Option(Path("map.png"), help="PNG file to write."),
-    world_seed: int = typer.Option(0, help="Obstacle layout seed."),
+    out: Path = typer.Option(Path("out/map.png"), help="Image to write: .png, .pdf or .svg."),
+    world_seed: int = typer.Option(0, min=0, help="Obstacle layout seed."),
     mirrored: bool = typer.Option(False, help="Draw the mirrored path."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Draw the top view: area, obstacles and the target's path with its four legs (paper Fig. 5)."""
-    from ldvrl_bench.sim.video import draw_map
+    from ldvrl_bench.sim.video import MAP_FORMATS, draw_map
+    from ldvrl_runtime.fileio import check_new_file
 
+    if out.suffix.lower() not in MAP_FORMATS:
+        raise ValueError(f"--out must end in one of {list(MAP_FORMATS)}, got {str(out)!r}")
+    check_new_file(out, force=force)
     draw_map(out, world_seed=world_seed, mirrored=mirrored)
     typer.echo(f"wrote {out}")

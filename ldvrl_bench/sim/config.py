@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 from ldvrl_runtime.actions import ActionSpeeds
+from ldvrl_runtime.configs import check_value, config_from_dict, config_to_dict
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, FRAME_HEIGHT, FRAME_WIDTH, N_FRAMES, FrameSpec
 
 TARGET_KINDS = ("vehicle", "person")
@@ -193,14 +195,10 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.world_seed must be None or an integer >= 0, got {self.world_seed!r}")
         if self.success_steps > self.max_steps:
             raise ValueError("EnvConfig.success_steps must not exceed max_steps")
-        if isinstance(self.speeds, dict):
-            object.__setattr__(self, "speeds", ActionSpeeds(**self.speeds))
-        if isinstance(self.reward, dict):
-            object.__setattr__(self, "reward", RewardConfig(**self.reward))
-        if not isinstance(self.speeds, ActionSpeeds):
-            raise ValueError("EnvConfig.speeds must be an ActionSpeeds")
+        if not isinstance(self.speeds, ActionSpeeds):  # a dict is rebuilt by from_dict, not here
+            raise ValueError(f"EnvConfig.speeds must be an ActionSpeeds, got {type(self.speeds).__name__}")
         if not isinstance(self.reward, RewardConfig):
-            raise ValueError("EnvConfig.reward must be a RewardConfig")
+            raise ValueError(f"EnvConfig.reward must be a RewardConfig, got {type(self.reward).__name__}")
 
     @property
     def frame_spec(self) -> FrameSpec:
@@ -208,25 +206,16 @@ class EnvConfig:
         return FrameSpec(self.frame_width, self.frame_height, self.n_frames, self.max_depth_m, "depth")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """JSON-able fields (nested configs as dicts); ``from_dict`` is its inverse."""
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EnvConfig:
-        """Inverse of ``to_dict`` (unknown keys are an error)."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"EnvConfig: unknown field(s) {sorted(unknown)}")
-        kw = dict(d)
-        if "area_m" in kw:
-            kw["area_m"] = tuple(kw["area_m"])
-        return cls(**kw)
+        """Inverse of ``to_dict`` by the project's config rule (``ldvrl_runtime.configs``): unknown keys are
+        an error naming the valid ones, missing keys take their defaults, and the JSON forms of ``area_m``
+        (a list), ``speeds`` and ``reward`` (dicts) are rebuilt from the field annotations."""
+        return config_from_dict(cls, d)
 
     def replace(self, **changes: Any) -> EnvConfig:
-        """A copy with ``changes`` applied (validated; unknown names are an error)."""
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        unknown = set(changes) - set(d)
-        if unknown:
-            raise ValueError(f"EnvConfig: unknown field(s) {sorted(unknown)}")
-        d.update(changes)
-        return EnvConfig(**d)
+        """A copy with ``changes`` applied (type-checked and validated; unknown names are an error)."""
+        return dataclasses.replace(self, **{k: check_value(EnvConfig, k, v) for k, v in changes.items()})

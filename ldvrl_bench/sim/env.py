@@ -13,7 +13,7 @@ from ldvrl_bench.sim.config import OBS_MODES, EnvConfig
 from ldvrl_bench.sim.path import TargetPath
 from ldvrl_bench.sim.reward import compute_reward
 from ldvrl_bench.sim.uav import UAVState, integrate
-from ldvrl_bench.sim.world import CameraImage, World
+from ldvrl_bench.sim.world import CameraImage, World, plan_obstacles
 from ldvrl_runtime.actions import VelocityCommand, validate_action
 from ldvrl_runtime.detectors import SegMaskDetector, detection_to_box
 from ldvrl_runtime.frames import FrameSpec
@@ -24,27 +24,72 @@ RENDER_VIEWS = ("chase", "top")
 class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
     """Follow a moving ground target with a multirotor, seeing only through its front camera.
 
-    Observation (a ``Dict``; which keys depends on ``obs_mode``):
-        ``depth_frames``: float32 (n, H, W), planar depth in metres clipped to ``max_depth_m``, oldest first.
-        ``rgb_frames``: uint8 (n, H, W, 3) ("rgb", "depth+rgb", "full").
-        ``seg_frames``: int32 (n, H, W) body ids, the target's is ``env.target_id`` ("full").
-        ``bounding_box``: float32 (4,) = (x1, y1, x2, y2) pixel-edge box of the target in the newest
-        frame, read off the segmentation mask; all -1 when the target is not visible.
+    ## Description
+    The paper's task (Sec. 4.1): a target (a car, or a person) drives a fixed closed path of four legs
+    with 8 left and 8 right turns (paper Fig. 5) through an area scattered with obstacles; the UAV must
+    keep it in view, centred and at a fair distance, from camera frames alone. The world is built from
+    PyBullet primitives drawn by TinyRenderer (``sim/world.py``); the UAV is a velocity-commanded
+    multirotor whose velocity and yaw rate follow their set-points with a first-order lag (``sim/uav.py``).
 
-    Actions: ``Discrete(8)``, paper Table 1 (0 MoveRight, 1 MoveLeft, 2 TurnRight, 3 TurnLeft, 4 MoveUp,
-    5 MoveDown, 6 MoveForward, 7 Hover). Each applies its velocity for ``action_duration_s``; the next
-    observation's frames are captured during it, ``frame_interval_s`` apart.
+    ## Action Space
+    ``Discrete(8)``, paper Table 1: 0 MoveRight, 1 MoveLeft, 2 TurnRight, 3 TurnLeft, 4 MoveUp,
+    5 MoveDown, 6 MoveForward, 7 Hover, at the speeds of ``config.speeds`` (default 2 m/s horizontal,
+    1 m/s vertical, 45 deg/s yaw). Each action's velocity is commanded for ``action_duration_s`` (0.5 s);
+    the next observation's frames are captured during it, ``frame_interval_s`` (0.1 s) apart. Anything
+    but an integer in [0, 7] (numpy integers included) is a ValueError.
 
-    Episodes end (terminated) on a collision, on leaving the area, when the target is lost (out of view
-    for ``lost_after_steps`` consecutive steps), or with success (``info["is_success"]``) after
-    ``success_steps`` consecutive steps in view; they are truncated after ``max_steps`` steps.
+    ## Observation Space
+    A ``Dict``; which keys depends on ``obs_mode``:
 
+    - ``depth_frames``: float32 (n, H, W) = (5, 72, 128) by default, planar depth in metres clipped to
+      ``max_depth_m``, oldest frame first ("depth", "depth+rgb", "full").
+    - ``rgb_frames``: uint8 (n, H, W, 3) ("rgb", "depth+rgb", "full").
+    - ``seg_frames``: int32 (n, H, W) PyBullet body ids, -1 for sky; the target's is ``env.target_id``
+      ("full").
+    - ``bounding_box``: float32 (4,) = (x1, y1, x2, y2), the pixel-edge box of the target in the newest
+      frame read off the segmentation mask; all -1 when the target is not visible.
+
+    ## Rewards
+    Paper Eq. 8 as read in ``sim/reward.py`` (``reward.variant="ldvrl"``): a collision or leaving the
+    area -1; the step the target is lost -1; a centred box (inside the middle half of the width)
+    1 / (1 + d / 16 px), d the box centre's distance from the frame centre; a box too close (taller than
+    half the frame) or too far (shorter than a tenth) and an off-centre box are penalised in [-0.9, 0).
+    Every non-terminal step lies in [-0.9, 1]; ``info["reward_case"]`` names the case.
+    ``reward.variant="paper"`` is Eq. 8 printed literally (unbounded; for comparison only).
+
+    ## Starting State
+    The target starts at a uniformly drawn point of its path (``random_start``; else at the path's
+    first vertex) and drives along it at ``target_speed_mps`` (1.5 m/s, times 1 +- ``speed_jitter``).
+    The UAV starts ``start_distance_m`` (8 m) behind the target along the path (the straight-line gap is
+    shorter where the path turns between them), ``start_altitude_m`` (2 m) above the ground, at rest and
+    yawed to face the target. The first observation is the frames captured while it hovers for one
+    action duration, during which the target drives on (0.75 m by default). ``info["collided_at_reset"]``
+    flags a start that touches an obstacle. The obstacle layout comes from ``world_seed`` (a new one per
+    reset when it is None) and, with ``mirror_path``, the path may be mirrored.
+
+    ## Episode End
+    Terminated (``info["outcome"]``): "collision" (the UAV touched the ground, an obstacle or the target),
+    "out_of_bounds" (it left the area), "lost" (the target out of view for ``lost_after_steps``
+    consecutive steps, default 1), or "success" (``info["is_success"]``: in view for ``success_steps``
+    = 50 consecutive steps). Truncated ("truncated") after ``max_steps`` (100) steps. The altitude
+    ceiling ``max_altitude_m`` is a geofence that holds the UAV, not an end. ``step()`` after an episode
+    ended, or after ``close()``, is a RuntimeError until ``reset()`` (which rebuilds a closed world).
+
+    ## Info
+    ``outcome``, ``is_success``, ``reward_case``, ``target_visible``, ``visible_streak``, ``step``,
+    ``uav_position`` (m), ``uav_yaw`` (rad), ``target_position`` (m), ``target_distance_m``.
+
+    ## Arguments
     Args:
         config: the world and rules; defaults to ``EnvConfig()``.
         obs_mode: "depth" (default), "rgb", "depth+rgb" or "full".
         render_mode: None or "rgb_array" (a chase or top-down view for videos).
         render_view: "chase" (behind and above the UAV) or "top".
         **overrides: EnvConfig fields, so that ``gymnasium.make(ENV_ID, n_obstacles=10)`` works.
+
+    Raises:
+        ValueError: a bad argument or config field, or more obstacles than the area holds (the message
+            says how many it held; the default area holds 428-476 by world seed, docs/environment.md).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -94,6 +139,11 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         self._unseen = 0
         self._done = True
         self.pose_log: list[tuple[np.ndarray, float, float]] | None = None  # camera poses, for benchmarks
+        self._closed = False
+        # Too many obstacles must fail here, at make(), not at the first reset: plan the layout of the
+        # fixed world (of seed 0 when every reset draws a world) once; it costs ~5 ms for 40 obstacles.
+        plan_obstacles(cfg.area_m, TargetPath(scale=cfg.path_scale, mirrored=cfg.mirror_path == "always"),
+                       cfg.n_obstacles, cfg.obstacle_clearance_m, cfg.world_seed or 0)
 
     # -- public properties ----------------------------------------------------------------------------
     @property
@@ -112,6 +162,7 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
+        self._closed = False
         cfg = self.config
         rng = self.np_random
         mirrored = cfg.mirror_path == "always" or (cfg.mirror_path == "random" and bool(rng.integers(2)))
@@ -140,8 +191,11 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         a = validate_action(action)
+        if self._closed:
+            raise RuntimeError("step() called after close(): call reset() first (it rebuilds the world)")
         if self._done:
-            raise RuntimeError("step() called on a finished episode: call reset() first")
+            raise RuntimeError("step() called with no episode running (before reset() or after the episode "
+                               "ended): call reset() first")
         cfg = self.config
         images, collided = self._advance(cfg.speeds.command(a))
         obs, box = self._observation(images)
@@ -190,17 +244,22 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         return img.rgb.copy()
 
     def close(self) -> None:
+        """Release the PyBullet clients; ``reset()`` builds them again."""
+        self._release_worlds()
+        self._closed = True
+
+    # -- internals ------------------------------------------------------------------------------------
+    def _release_worlds(self) -> None:
         for w in self._worlds.values():
             w.close()
         self._worlds.clear()
         self.world = None
 
-    # -- internals ------------------------------------------------------------------------------------
     def _get_world(self, world_seed: int, mirrored: bool) -> World:
         key = (world_seed, mirrored)
         if key not in self._worlds:
             if self.config.world_seed is None:  # a new world per episode: don't hoard clients
-                self.close()
+                self._release_worlds()
             cfg = self.config
             path = TargetPath(scale=cfg.path_scale, mirrored=mirrored)
             self._worlds[key] = World(cfg.area_m, path, cfg.n_obstacles, cfg.obstacle_clearance_m, world_seed,

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ldvrl_runtime.fileio import atomic_open
 from ldvrl_runtime.frames import normalize_depth
 
 
@@ -35,21 +36,23 @@ def episode_frame(obs: dict[str, np.ndarray], target_id: int, chase: np.ndarray 
         from PIL import Image
 
         w = int(round(chase.shape[1] * h / chase.shape[0]))
-        panels.append(np.asarray(Image.fromarray(chase).resize((w, h), Image.BILINEAR)))
+        panels.append(np.asarray(Image.fromarray(chase).resize((w, h), Image.Resampling.BILINEAR)))
     return np.concatenate(panels, axis=1)
 
 
 def write_gif(path: str | Path, frames: list[np.ndarray], fps: float = 4.0) -> Path:
-    """Write frames (H, W, 3) uint8 as an animated GIF."""
+    """Write frames (H, W, 3) uint8 as an animated GIF (atomically: a killed write leaves no half file)."""
     from PIL import Image
 
     if not frames:
         raise ValueError("write_gif needs at least one frame")
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     imgs = [Image.fromarray(f) for f in frames]
-    imgs[0].save(p, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
-    return p
+    with atomic_open(path, "wb") as fh:
+        imgs[0].save(fh, format="GIF", save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+    return Path(path)
+
+
+MAP_FORMATS = (".png", ".pdf", ".svg")
 
 
 def draw_map(out: str | Path, world_seed: int = 0, mirrored: bool = False) -> Path:
@@ -62,13 +65,11 @@ def draw_map(out: str | Path, world_seed: int = 0, mirrored: bool = False) -> Pa
 
     from ldvrl_bench.sim.config import EnvConfig
     from ldvrl_bench.sim.path import TargetPath
-    from ldvrl_bench.sim.world import World
+    from ldvrl_bench.sim.world import plan_obstacles
 
     cfg = EnvConfig()
     path = TargetPath(scale=cfg.path_scale, mirrored=mirrored)
-    world = World(cfg.area_m, path, cfg.n_obstacles, cfg.obstacle_clearance_m, world_seed, cfg.target_kind)
-    obstacles = list(world.obstacles)
-    world.close()
+    obstacles = plan_obstacles(cfg.area_m, path, cfg.n_obstacles, cfg.obstacle_clearance_m, world_seed)
     fig, ax = plt.subplots(figsize=(7, 6.3))
     hx, hy = cfg.area_m[0] / 2, cfg.area_m[1] / 2
     ax.add_patch(Rectangle((-hx, -hy), 2 * hx, 2 * hy, fill=False, lw=2, color="k"))
@@ -95,8 +96,8 @@ def draw_map(out: str | Path, world_seed: int = 0, mirrored: bool = False) -> Pa
                  "left turns")
     ax.legend(loc="upper right", fontsize=8)
     p = Path(out)
-    p.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(p, dpi=100)
+    with atomic_open(p, "wb") as fh:
+        fig.savefig(fh, format=p.suffix.lstrip(".").lower() if p.suffix.lower() in MAP_FORMATS else "png", dpi=100)
     plt.close(fig)
     return p

@@ -19,6 +19,23 @@ OBSTACLE_KINDS = ("box", "cylinder", "sphere", "tree")
 
 
 @dataclass(frozen=True)
+class ObstacleSpec:
+    """Where and what one obstacle is, before it becomes a PyBullet body (see ``plan_obstacles``).
+
+    ``half`` is the box's half-extents (boxes only); ``shade`` scales its colour.
+    """
+
+    kind: str
+    x: float
+    y: float
+    radius: float
+    height: float
+    yaw: float
+    shade: float
+    half: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
 class Obstacle:
     """One obstacle: kind, centre (x, y), footprint radius and height (for maps and placement)."""
 
@@ -30,6 +47,84 @@ class Obstacle:
     body_id: int
 
 
+# The largest footprint radius an obstacle can draw (a 3 x 3 m half-extent box) and the gap kept between
+# footprints: together they bound how far apart two obstacles can be and still conflict.
+MAX_OBSTACLE_RADIUS_M = math.hypot(3.0, 3.0)
+OBSTACLE_GAP_M = 0.5
+# Placement gives up after this many draws in a row that fit nowhere, whatever ``n`` is: so a request
+# that fails placed exactly the obstacles that fit (any smaller ``n`` gets the same first ones), and
+# finding out costs seconds, not minutes. Measured on the default area (docs/environment.md): 428-476
+# fit by world seed; the longest run of failures before any of the first 400 was placed is far shorter.
+MAX_FAILED_DRAWS_IN_A_ROW = 20_000
+
+
+def plan_obstacles(area_m: tuple[float, float], path: TargetPath, n: int, clearance: float,
+                   seed: int) -> list[ObstacleSpec]:
+    """Scatter ``n`` obstacles over the area from ``seed``, keeping ``clearance`` to the path.
+
+    Kinds cycle box, cylinder, sphere, tree; every other obstacle is drawn near the path (where the
+    UAV has to fly around it), the rest anywhere. A draw that overlaps the path's clearance, the area's
+    edge or another obstacle (footprints plus ``OBSTACLE_GAP_M``) is redrawn. Neighbours are looked up in
+    a grid of cells one conflict distance wide, so each draw costs the same however many are placed.
+
+    Raises:
+        ValueError: the area cannot hold ``n`` obstacles: the message says how many it held.
+    """
+    rng = np.random.default_rng(seed)
+    hx, hy = area_m[0] / 2.0, area_m[1] / 2.0
+    cell = 2 * MAX_OBSTACLE_RADIUS_M + OBSTACLE_GAP_M
+    grid: dict[tuple[int, int], list[ObstacleSpec]] = {}
+    placed: list[ObstacleSpec] = []
+    failed_in_a_row = 0
+    while len(placed) < n and failed_in_a_row < MAX_FAILED_DRAWS_IN_A_ROW:
+        failed_in_a_row += 1
+        kind = OBSTACLE_KINDS[len(placed) % len(OBSTACLE_KINDS)]
+        half: tuple[float, float, float] | None = None
+        if kind == "box":
+            hb = rng.uniform([0.5, 0.5, 1.0], [3.0, 3.0, 4.0])
+            half = (float(hb[0]), float(hb[1]), float(hb[2]))
+            radius = float(np.hypot(hb[0], hb[1]))
+            height = 2 * half[2]
+        elif kind == "cylinder":
+            radius = float(rng.uniform(0.3, 1.5))
+            height = float(rng.uniform(2.0, 8.0))
+        elif kind == "sphere":
+            radius = float(rng.uniform(0.6, 2.0))
+            height = 2 * radius
+        else:  # tree: trunk cylinder + sphere crown
+            radius = float(rng.uniform(1.0, 2.2))
+            height = float(rng.uniform(3.5, 7.0))
+        if len(placed) % 2 == 0:  # half lie near the path, where the UAV has to fly around them
+            s = float(rng.uniform(0.0, path.length))
+            base, heading = path.pose(s)
+            side = float(rng.choice([-1.0, 1.0])) * (radius + clearance + float(rng.uniform(0.2, 5.0)))
+            x = float(base[0] - side * math.sin(heading))
+            y = float(base[1] + side * math.cos(heading))
+            if abs(x) > hx - radius or abs(y) > hy - radius:
+                continue
+        else:
+            x = float(rng.uniform(-hx + radius, hx - radius))
+            y = float(rng.uniform(-hy + radius, hy - radius))
+        # the cheap neighbour test first: near capacity it is the one that fails (the order changes no layout)
+        ci, cj = math.floor(x / cell), math.floor(y / cell)
+        near = (o for di in (-1, 0, 1) for dj in (-1, 0, 1) for o in grid.get((ci + di, cj + dj), ()))
+        if any(math.hypot(x - o.x, y - o.y) < radius + o.radius + OBSTACLE_GAP_M for o in near):
+            continue
+        if path.distance_to(np.array([x, y])) < radius + clearance:
+            continue
+        yaw = float(rng.uniform(0, math.pi))
+        shade = float(rng.uniform(0.75, 1.15))
+        spec = ObstacleSpec(kind, x, y, radius, height, yaw, shade, half)
+        placed.append(spec)
+        grid.setdefault((ci, cj), []).append(spec)
+        failed_in_a_row = 0
+    if len(placed) < n:
+        raise ValueError(f"n_obstacles={n} does not fit: the {area_m[0]:g} x {area_m[1]:g} m area held "
+                         f"{len(placed)} obstacles (world seed {seed}, obstacle_clearance_m {clearance:g}) "
+                         f"before placement stalled; ask for at most {len(placed)}")
+    return placed
+
+
 @dataclass
 class CameraImage:
     """One capture: RGB uint8 (H, W, 3), planar depth in metres float32 (H, W), segmentation int32 (H, W)."""
@@ -37,6 +132,9 @@ class CameraImage:
     rgb: np.ndarray
     depth_m: np.ndarray
     seg: np.ndarray
+
+
+GL_FAR_FACTOR = 1.05  # OpenGL far plane / depth clip range (see World.projection_matrix)
 
 
 def linearize_depth(zbuffer: np.ndarray, near: float, far: float) -> np.ndarray:
@@ -48,6 +146,14 @@ def linearize_depth(zbuffer: np.ndarray, near: float, far: float) -> np.ndarray:
 def vertical_fov_deg(horizontal_fov_deg: float, width: int, height: int) -> float:
     """Vertical FOV of a camera with square pixels and the given horizontal FOV."""
     return math.degrees(2.0 * math.atan(math.tan(math.radians(horizontal_fov_deg) / 2.0) * height / width))
+
+
+def view_matrix(eye: np.ndarray, yaw: float, pitch: float, client: int) -> list[float]:
+    """OpenGL view matrix of a camera at ``eye`` looking along (yaw, pitch) in radians, with no roll."""
+    cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    fwd = np.array([cp * cy, cp * sy, sp])
+    up = np.array([-sp * cy, -sp * sy, cp])
+    return list(p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=client))
 
 
 class World:
@@ -72,13 +178,12 @@ class World:
         self._proj_cache: dict[tuple[int, int, float, float, float], list[float]] = {}
         p.configureDebugVisualizer(p.COV_ENABLE_SHADOWS, 0, physicsClientId=c)
         p.setGravity(0, 0, 0, physicsClientId=c)  # motion is kinematic: bodies are posed, never simulated
-        rng = np.random.default_rng(seed)
         hx, hy = area_m[0] / 2.0, area_m[1] / 2.0
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[hx + 20, hy + 20, 0.05], physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[hx + 20, hy + 20, 0.05],
                                   rgbaColor=[0.42, 0.47, 0.40, 1.0], physicsClientId=c)
         self.ground_id = p.createMultiBody(0, col, vis, [0, 0, -0.05], physicsClientId=c)
-        self.obstacles = self._scatter_obstacles(rng, n_obstacles, clearance)
+        self.obstacles = [self._make_obstacle(o) for o in plan_obstacles(area_m, path, n_obstacles, clearance, seed)]
         self.target_id, self.target_height = self._make_target(target_kind)
         ucol = p.createCollisionShape(p.GEOM_SPHERE, radius=uav_radius, physicsClientId=c)
         uvis = p.createVisualShapeArray(
@@ -92,60 +197,19 @@ class World:
         self.uav_radius = uav_radius
 
     # -- construction ---------------------------------------------------------------------------------
-    def _scatter_obstacles(self, rng: np.random.Generator, n: int, clearance: float) -> list[Obstacle]:
-        hx, hy = self.area_m[0] / 2.0, self.area_m[1] / 2.0
-        placed: list[Obstacle] = []
-        tries = 0
-        while len(placed) < n and tries < 200 * max(n, 1):
-            tries += 1
-            kind = OBSTACLE_KINDS[len(placed) % len(OBSTACLE_KINDS)]
-            half: np.ndarray | None = None
-            if kind == "box":
-                half = rng.uniform([0.5, 0.5, 1.0], [3.0, 3.0, 4.0])
-                radius = float(np.hypot(half[0], half[1]))
-                height = 2 * half[2]
-            elif kind == "cylinder":
-                radius = float(rng.uniform(0.3, 1.5))
-                height = float(rng.uniform(2.0, 8.0))
-            elif kind == "sphere":
-                radius = float(rng.uniform(0.6, 2.0))
-                height = 2 * radius
-            else:  # tree: trunk cylinder + sphere crown
-                radius = float(rng.uniform(1.0, 2.2))
-                height = float(rng.uniform(3.5, 7.0))
-            if len(placed) % 2 == 0:  # half lie near the path, where the UAV has to fly around them
-                s = float(rng.uniform(0.0, self.path.length))
-                base = self.path.position(s)
-                heading = self.path.heading(s)
-                side = float(rng.choice([-1.0, 1.0])) * (radius + clearance + float(rng.uniform(0.2, 5.0)))
-                x = float(base[0] - side * math.sin(heading))
-                y = float(base[1] + side * math.cos(heading))
-                if abs(x) > hx - radius or abs(y) > hy - radius:
-                    continue
-            else:
-                x = float(rng.uniform(-hx + radius, hx - radius))
-                y = float(rng.uniform(-hy + radius, hy - radius))
-            if self.path.distance_to(np.array([x, y])) < radius + clearance:
-                continue
-            if any(math.hypot(x - o.x, y - o.y) < radius + o.radius + 0.5 for o in placed):
-                continue
-            yaw = float(rng.uniform(0, math.pi))
-            shade = float(rng.uniform(0.75, 1.15))
-            placed.append(self._make_obstacle(kind, x, y, radius, height, yaw, shade, half))
-        return placed
-
-    def _make_obstacle(self, kind: str, x: float, y: float, radius: float, height: float, yaw: float,
-                       shade: float, half: np.ndarray | None) -> Obstacle:
+    def _make_obstacle(self, spec: ObstacleSpec) -> Obstacle:
         c = self.client
+        kind, x, y, radius, height, shade, half = (spec.kind, spec.x, spec.y, spec.radius, spec.height, spec.shade,
+                                                   spec.half)
 
         def rgba(r: float, g: float, b: float) -> list[float]:
             return [min(1.0, r * shade), min(1.0, g * shade), min(1.0, b * shade), 1.0]
 
-        orn = p.getQuaternionFromEuler([0, 0, yaw])
+        orn = p.getQuaternionFromEuler([0, 0, spec.yaw])
         if kind == "box":
             assert half is not None
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
-            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=rgba(0.6, 0.6, 0.62),
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half), rgbaColor=rgba(0.6, 0.6, 0.62),
                                       physicsClientId=c)
             pos = [x, y, float(half[2])]
         elif kind == "cylinder":
@@ -209,23 +273,29 @@ class World:
         return {int(cp[2]) for cp in p.getContactPoints(bodyA=self.uav_id, physicsClientId=self.client)}
 
     # -- camera ---------------------------------------------------------------------------------------
+    def projection_matrix(self, width: int, height: int, hfov_deg: float, near: float, far: float) -> list[float]:
+        """Projection of a ``width`` x ``height`` camera with horizontal FOV ``hfov_deg`` (cached).
+
+        The z-buffer's far plane sits ``GL_FAR_FACTOR`` past the clip range ``far`` so that "at max
+        range" stays resolvable.
+        """
+        key = (width, height, hfov_deg, near, far)
+        proj = self._proj_cache.get(key)
+        if proj is None:
+            proj = list(p.computeProjectionMatrixFOV(vertical_fov_deg(hfov_deg, width, height), width / height,
+                                                     near, far * GL_FAR_FACTOR, physicsClientId=self.client))
+            self._proj_cache[key] = proj
+        return proj
+
     def capture(self, eye: np.ndarray, yaw: float, pitch: float, width: int, height: int, hfov_deg: float,
                 near: float, far: float) -> CameraImage:
         """Render one frame from a camera at ``eye`` looking along (yaw, pitch), in radians.
 
         Returns planar depth clipped to ``far``; sky and anything beyond read as ``far``.
         """
-        fwd = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
-        up = np.array([-math.sin(pitch) * math.cos(yaw), -math.sin(pitch) * math.sin(yaw), math.cos(pitch)])
-        view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client)
-        # the z-buffer's far plane sits a little past the clip range so "at max range" stays resolvable
-        gl_far = far * 1.05
-        key = (width, height, hfov_deg, near, gl_far)
-        proj = self._proj_cache.get(key)
-        if proj is None:
-            proj = p.computeProjectionMatrixFOV(vertical_fov_deg(hfov_deg, width, height), width / height,
-                                                near, gl_far, physicsClientId=self.client)
-            self._proj_cache[key] = proj
+        view = view_matrix(eye, yaw, pitch, self.client)
+        proj = self.projection_matrix(width, height, hfov_deg, near, far)
+        gl_far = far * GL_FAR_FACTOR
         _, _, rgba, zbuf, seg = p.getCameraImage(width, height, view, proj, shadow=0,
                                                  renderer=p.ER_TINY_RENDERER, physicsClientId=self.client)
         rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_directory", "atomic_open", "fsync_dir", "json_default", "write_bytes_atomic",
+__all__ = ["atomic_directory", "atomic_open", "check_new_file", "fsync_dir", "json_default", "write_bytes_atomic",
            "write_json_atomic", "write_text_atomic"]
 
 
@@ -62,6 +62,23 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **open_kwargs: A
             tmp.unlink()
         raise
     fsync_dir(p.parent)
+
+
+def check_new_file(path: str | os.PathLike[str], *, force: bool, option: str = "--out") -> Path:
+    """``path`` as a Path, after making sure that writing it replaces no user's file by accident.
+
+    Call it before the work, so that a refusal costs nothing. ``option`` names the command-line option
+    in the message.
+
+    Raises:
+        ValueError: ``path`` is an existing folder, or an existing file and ``force`` is False.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {p} is a folder; name a file")
+    if p.exists() and not force:
+        raise ValueError(f"{option} {p} exists; pass --force to replace it")
+    return p
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:

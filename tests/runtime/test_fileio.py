@@ -143,3 +143,19 @@ def test_atomic_directory_clears_a_stale_temp_folder(tmp_path):
         assert _names(tmp) == []
         (tmp / "a").write_text("a")
     assert _names(ckpt) == ["a"]
+
+
+def test_check_new_file_refuses_an_existing_file_unless_forced(tmp_path):
+    from ldvrl_runtime.fileio import check_new_file
+
+    f = tmp_path / "out.png"
+    assert check_new_file(f, force=False) == f  # not there yet: fine
+    f.write_bytes(b"user data")
+    with pytest.raises(ValueError) as e:
+        check_new_file(f, force=False, option="--gif")
+    assert str(e.value) == f"--gif {f} exists; pass --force to replace it"
+    assert check_new_file(str(f), force=True) == f
+    with pytest.raises(ValueError) as e:
+        check_new_file(tmp_path, force=True)
+    assert str(e.value) == f"--out {tmp_path} is a folder; name a file"
+    assert f.read_bytes() == b"user data"  # it only checks

@@ -53,3 +53,40 @@ def test_config_round_trips_through_dict():
     cfg = EnvConfig(n_obstacles=7, reward=RewardConfig(center_band_fraction=0.3))
     again = EnvConfig.from_dict(cfg.to_dict())
     assert again == cfg
+
+
+def test_from_dict_rebuilds_the_json_form():
+    from ldvrl_runtime.actions import ActionSpeeds
+
+    d = {"area_m": [80, 60], "speeds": {"horizontal_mps": 3}, "reward": {"variant": "paper"}, "n_obstacles": 5}
+    cfg = EnvConfig.from_dict(d)
+    assert cfg.area_m == (80.0, 60.0) and type(cfg.area_m) is tuple and type(cfg.area_m[0]) is float
+    assert cfg.speeds == ActionSpeeds(horizontal_mps=3.0, vertical_mps=1.0, yaw_rate_dps=45.0)
+    assert cfg.reward == RewardConfig(variant="paper")
+    assert cfg.n_obstacles == 5 and cfg.max_steps == 100  # missing keys take their defaults
+
+
+def test_from_dict_names_an_unknown_key_and_the_valid_ones():
+    with pytest.raises(ValueError) as e:
+        EnvConfig.from_dict({"n_obstacle": 3})
+    msg = str(e.value)
+    assert msg.startswith("EnvConfig: unknown field(s) ['n_obstacle']; valid fields: ['action_duration_s', ")
+    assert "'n_obstacles'" in msg
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"n_obstacles": "5"}, "EnvConfig.n_obstacles must be an integer, got '5'"),
+    ({"n_obstacles": True}, "EnvConfig.n_obstacles must be an integer, got True"),
+    ({"fov_deg": "wide"}, "EnvConfig.fov_deg must be a number, got 'wide'"),
+    ({"area_m": [1.0, 2.0, 3.0]}, "EnvConfig.area_m must have 2 items, got 3: [1.0, 2.0, 3.0]"),
+    ({"reward": {"varient": "paper"}}, "EnvConfig.reward: unknown field(s) ['varient']; valid fields: "),
+])
+def test_replace_type_checks_each_change(changes, message):
+    with pytest.raises(ValueError) as e:
+        EnvConfig().replace(**changes)
+    assert str(e.value).startswith(message)
+
+
+def test_replace_converts_like_from_dict():
+    cfg = EnvConfig().replace(area_m=[90, 80], world_seed=None, fov_deg=60)
+    assert cfg.area_m == (90.0, 80.0) and cfg.world_seed is None and type(cfg.fov_deg) is float

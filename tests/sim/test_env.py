@@ -244,3 +244,46 @@ def test_env_config_frame_spec_matches_observations(env):
     obs, _ = env.reset(seed=0)
     spec = env.frame_spec
     assert obs["depth_frames"].max() <= spec.max_depth_m
+
+
+def test_starting_state_is_8_m_behind_2_m_up_facing_the_target(env):
+    _, info = env.reset(seed=0)  # random_start=False: the target starts on the path's first, 50 m leg
+    path = env.path
+    start = path.position(0.0)
+    assert info["uav_position"] == pytest.approx([start[0], start[1], 2.0])
+    # 8 m behind, and the target drove 1.5 m/s * 0.5 s on while the first frames were captured
+    assert info["target_distance_m"] == pytest.approx(8.0 + 0.75)
+    to_target = info["target_position"][:2] - info["uav_position"][:2]
+    assert info["uav_yaw"] == pytest.approx(math.atan2(to_target[1], to_target[0]))
+    assert info["uav_yaw"] == pytest.approx(path.heading(0.0))
+    assert info["step"] == 0 and info["outcome"] == "running" and not info["collided_at_reset"]
+
+
+def test_step_before_reset_is_a_clear_error():
+    e = TrackingEnv(**QUICK)
+    try:
+        with pytest.raises(RuntimeError, match=r"^step\(\) called with no episode running .*call reset\(\) first$"):
+            e.step(7)
+    finally:
+        e.close()
+
+
+def test_step_after_close_is_a_clear_error_and_reset_reopens(env):
+    env.reset(seed=0)
+    env.step(7)
+    env.close()
+    with pytest.raises(RuntimeError) as e:
+        env.step(7)
+    assert str(e.value) == "step() called after close(): call reset() first (it rebuilds the world)"
+    obs, info = env.reset(seed=0)  # a closed env comes back to life
+    obs2, r, term, trunc, info = env.step(7)
+    assert info["step"] == 1 and obs2["depth_frames"].shape == (5, 72, 128)
+    env.close()
+    env.close()  # closing twice is harmless
+
+
+@pytest.mark.slow
+def test_make_refuses_more_obstacles_than_the_area_holds():
+    with pytest.raises(ValueError, match=r"^n_obstacles=5000 does not fit: the 115 x 100 m area held (\d+) obstacles "
+                                         r"\(world seed 0, obstacle_clearance_m 3\)"):
+        gym.make(ldvrl_bench.ENV_ID, n_obstacles=5000)

@@ -1,4 +1,5 @@
 import math
+import re
 
 import numpy as np
 import pybullet as p
@@ -75,3 +76,68 @@ def test_same_world_seed_same_layout():
     finally:
         a.close()
         b.close()
+
+
+def test_view_matrix_of_a_level_camera_looking_along_x():
+    from ldvrl_bench.sim.world import view_matrix
+
+    w = World((60.0, 60.0), TargetPath(scale=0.3), n_obstacles=0, clearance=1.0, seed=0)
+    try:
+        eye = np.array([1.0, 2.0, 3.0])
+        got = view_matrix(eye, 0.0, 0.0, w.client)
+        # looking along +x with +z up: camera x = world -y... computed by PyBullet from eye/target/up
+        want = p.computeViewMatrix([1.0, 2.0, 3.0], [2.0, 2.0, 3.0], [0.0, 0.0, 1.0], physicsClientId=w.client)
+        assert got == pytest.approx(list(want))
+        # yaw 90 deg, pitch -90 deg looks straight down with the camera's up along +y... i.e. target below
+        down = view_matrix(eye, math.pi / 2, -math.pi / 2, w.client)
+        want = p.computeViewMatrix([1.0, 2.0, 3.0], [1.0, 2.0, 2.0], [0.0, 1.0, 0.0], physicsClientId=w.client)
+        assert down == pytest.approx(list(want), abs=1e-9)
+    finally:
+        w.close()
+
+
+def test_obstacle_footprints_never_overlap_at_high_density():
+    """The neighbour grid must find every conflict: no two footprints closer than the gap."""
+    from ldvrl_bench.sim.world import OBSTACLE_GAP_M, plan_obstacles
+
+    specs = plan_obstacles((115.0, 100.0), TargetPath(), 300, 3.0, seed=2)
+    assert len(specs) == 300
+    xy = np.array([(o.x, o.y) for o in specs])
+    r = np.array([o.radius for o in specs])
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    need = r[:, None] + r[None, :] + OBSTACLE_GAP_M
+    np.fill_diagonal(d, np.inf)
+    assert (d >= need).all()
+    assert [o.kind for o in specs[:5]] == ["box", "cylinder", "sphere", "tree", "box"]
+
+
+def test_world_bodies_are_the_planned_obstacles():
+    from ldvrl_bench.sim.world import plan_obstacles
+
+    path = TargetPath(mirrored=True)
+    w = World((115.0, 100.0), path, 12, 3.0, seed=5)
+    try:
+        plan = plan_obstacles((115.0, 100.0), path, 12, 3.0, seed=5)
+        assert [(o.kind, o.x, o.y, o.radius, o.height) for o in w.obstacles] == [
+            (o.kind, o.x, o.y, o.radius, o.height) for o in plan]
+        pos, _ = p.getBasePositionAndOrientation(w.obstacles[0].body_id, physicsClientId=w.client)
+        assert pos[:2] == pytest.approx((plan[0].x, plan[0].y))
+        assert plan[0].half is not None and pos[2] == pytest.approx(plan[0].half[2])  # a box stands on the ground
+    finally:
+        w.close()
+
+
+def test_more_obstacles_than_the_area_holds_is_refused_with_the_count_it_held():
+    from ldvrl_bench.sim.world import plan_obstacles
+
+    area, path = (40.0, 40.0), TargetPath(scale=0.3)
+    with pytest.raises(ValueError) as e:
+        plan_obstacles(area, path, 1000, 1.0, seed=0)
+    msg = str(e.value)
+    m = re.fullmatch(r"n_obstacles=1000 does not fit: the 40 x 40 m area held (\d+) obstacles \(world seed 0, "
+                     r"obstacle_clearance_m 1\) before placement stalled; ask for at most (\d+)", msg)
+    assert m is not None, msg
+    held = int(m.group(1))
+    assert int(m.group(2)) == held and 10 < held < 1000
+    # "at most held" is true: that many fit, and they are the same obstacles
+    assert len(plan_obstacles(area, path, held, 1.0, seed=0)) == held
