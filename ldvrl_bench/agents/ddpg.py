@@ -30,10 +30,9 @@ from ldvrl_bench.agents.common import (
     prepare_module,
     soft_update,
 )
-from ldvrl_bench.agents.episodes import ObservationPolicy
 from ldvrl_bench.agents.networks import Critic, DeterministicActor, NetworkConfig
 from ldvrl_bench.agents.replay import Batch
-from ldvrl_bench.agents.torch_policy import TorchPolicy
+from ldvrl_bench.agents.torch_policy import GreedyActing, TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
 from ldvrl_runtime.frames import FrameSpec
 
@@ -88,7 +87,7 @@ def ddpg_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_q: torch.
     return rewards.float() + gamma * (1.0 - terminated.float()) * next_q.float()
 
 
-class DDPGAgent:
+class DDPGAgent(GreedyActing):
     """Actor, critic, their soft-updated targets and two Adam optimisers.
 
     Args:
@@ -124,16 +123,8 @@ class DDPGAgent:
         return TorchPolicy(self.actor, self.n_actions, self.config.channels_last)
 
     def scores(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """The actor's 8 scores for one observation (fp32 forward)."""
-        return self.policy().q_values_of(obs)
-
-    def greedy_action(self, obs: dict[str, np.ndarray]) -> int:
-        """argmax of the actor's scores (no noise)."""
-        return self.policy()(obs)
-
-    def policy(self) -> ObservationPolicy:
-        """The greedy policy on environment observations (for evaluation): ``policy(obs) -> int``."""
-        return ObservationPolicy(self.as_policy(), self.spec)
+        """The actor's 8 scores of one environment observation (fp32 forward)."""
+        return self.outputs(obs)
 
     def exploration(self, episode: int, total_episodes: int) -> float:
         """The exploration noise std (constant over episodes)."""

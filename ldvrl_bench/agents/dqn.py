@@ -31,10 +31,9 @@ from ldvrl_bench.agents.common import (
     make_adam,
     prepare_module,
 )
-from ldvrl_bench.agents.episodes import ObservationPolicy
 from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
 from ldvrl_bench.agents.replay import Batch
-from ldvrl_bench.agents.torch_policy import TorchPolicy
+from ldvrl_bench.agents.torch_policy import GreedyActing, TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
 from ldvrl_runtime.frames import FrameSpec
 
@@ -127,7 +126,7 @@ def linear_epsilon(config: DQNConfig, episode: int, total_episodes: int) -> floa
     return float(config.eps_start + frac * (config.eps_end - config.eps_start))
 
 
-class DQNAgent:
+class DQNAgent(GreedyActing):
     """Q-network, target network and Adam; ``update`` is one step of Algorithm 1's inner loop.
 
     Args:
@@ -163,15 +162,7 @@ class DQNAgent:
 
     def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Q-values (n_actions,) of one environment observation (fp32 forward)."""
-        return self.policy().q_values_of(obs)
-
-    def greedy_action(self, obs: dict[str, np.ndarray]) -> int:
-        """argmax_a Q(obs, a)."""
-        return self.policy()(obs)
-
-    def policy(self) -> ObservationPolicy:
-        """The greedy policy on environment observations (for evaluation): ``policy(obs) -> int``."""
-        return ObservationPolicy(self.as_policy(), self.spec)
+        return self.outputs(obs)
 
     def exploration(self, episode: int, total_episodes: int) -> float:
         """Epsilon of training episode ``episode`` (0-based) of ``total_episodes``."""

@@ -8,6 +8,8 @@ import torch
 from torch import nn
 
 from ldvrl_bench.agents.common import to_tensor_frames
+from ldvrl_bench.agents.episodes import Observation, ObservationPolicy
+from ldvrl_runtime.frames import FrameSpec
 
 
 class TorchPolicy:
@@ -42,3 +44,25 @@ class TorchPolicy:
     def act(self, frames: np.ndarray, bbox: np.ndarray) -> int:
         """The greedy action: argmax of :meth:`q_values` (ties: the lowest id)."""
         return int(np.argmax(self.q_values(frames, bbox)))
+
+
+class GreedyActing:
+    """Greedy acting shared by the torch agents: subclasses say which network acts (:meth:`as_policy`)."""
+
+    spec: FrameSpec
+
+    def as_policy(self) -> TorchPolicy:
+        """The acting network as a runtime ``Policy`` (normalised arrays in)."""
+        raise NotImplementedError
+
+    def policy(self) -> ObservationPolicy:
+        """The greedy policy on environment observations (for evaluation): ``policy(obs) -> int``."""
+        return ObservationPolicy(self.as_policy(), self.spec)
+
+    def outputs(self, obs: Observation) -> np.ndarray:
+        """The acting network's (n_actions,) outputs for one environment observation (fp32 forward)."""
+        return self.policy().q_values_of(obs)
+
+    def greedy_action(self, obs: Observation) -> int:
+        """argmax of :meth:`outputs` (ties: the lowest id)."""
+        return self.policy()(obs)
