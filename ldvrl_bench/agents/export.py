@@ -257,6 +257,27 @@ def recorded_states(run_or_pt: str | os.PathLike[str], n_states: int = DEFAULT_C
     return np.stack(frames[:n_states]).astype(np.float32), np.stack(boxes[:n_states]).astype(np.float32)
 
 
+def states_from_recording(path: str | os.PathLike[str], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised (frames, bbox) of every decision in a recording (``ldvrl-bench dataset episodes``).
+
+    The recording's depth is the runtime's uint8 codes, so these inputs are exactly what the replay
+    (``ldvrl-run --source FILE``) feeds the policy.
+
+    Raises:
+        ValueError: not a readable recording, or its frames differ from the model's ``spec``.
+    """
+    from ldvrl_runtime.frames import codes_to_input, normalize_bbox
+    from ldvrl_runtime.io.recording import read_recording
+
+    rec = read_recording(path)
+    if rec.spec != spec:
+        raise ValueError(f"recording {path} has frames {rec.spec.to_dict()}, the model reads {spec.to_dict()}")
+    if spec.input_kind != "depth":
+        raise ValueError(f"recordings hold depth frames; the model reads {spec.input_kind!r}")
+    frames = codes_to_input(rec.arrays["depth_codes"], spec).astype(np.float32)
+    return frames, normalize_bbox(rec.arrays["boxes"], spec.width, spec.height)
+
+
 # ---------------------------------------------------------------------------------------------- parity
 
 
@@ -314,7 +335,8 @@ def parity(session: Any, net: QNetwork, frames: np.ndarray, bbox: np.ndarray,
 
 def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str], *, force: bool = False,
                  n_states: int = DEFAULT_CHECK_STATES, seed: int = 0, tolerance: float = DEFAULT_TOLERANCE,
-                 states: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+                 states: tuple[np.ndarray, np.ndarray] | None = None,
+                 states_from: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Export a trained DQN to ``out`` (ONNX), check it, write it and its sidecar atomically.
 
     Args:
@@ -325,6 +347,7 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
         seed: selects the check episodes.
         tolerance: the largest |dQ| accepted.
         states: check states to use instead of collecting them (normalised frames, bbox).
+        states_from: a recording (``ldvrl-bench dataset episodes``) whose decisions are the check states.
 
     Returns:
         The report (also the sidecar's ``results``): paths, sha256s, parity figures.
@@ -346,7 +369,10 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
     meta = onnx_metadata(loaded.spec, loaded.encoder, loaded.n_actions, loaded.speeds, loaded.algo,
                          str(run_or_pt), loaded.source_sha256)
     data = export_onnx_bytes(loaded.net, meta)
-    given = states is not None
+    given = "given by the caller" if states is not None else None
+    if states is None and states_from is not None:
+        states = states_from_recording(states_from, loaded.spec)
+        given = f"{len(states[0])} decisions of the recording {states_from}"
     if states is None:
         states = recorded_states(loaded.source, n_states=n_states, seed=seed)
     frames, bbox = states
@@ -354,8 +380,8 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
         candidate = Path(tmp) / dst.name
         candidate.write_bytes(data)
         check = parity(ort_session(candidate), loaded.net, frames, bbox, tolerance)
-    check["states"] = ("given by the caller" if given else f"{len(frames)} steps of real episodes (the model and "
-                       f"the servo flying its env, seed {seed})")
+    check["states"] = given or (f"{len(frames)} steps of real episodes (the model and the servo flying its env, "
+                                f"seed {seed})")
     if not check["ok"]:
         raise RuntimeError(f"exported model disagrees with torch: max |dQ| {check['max_abs_dq']:.2e} "
                            f"(tolerance {tolerance:g}), {check['disagreements_outside_ties']} action(s) differ "
@@ -368,7 +394,9 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
                "metadata": meta, "parity": check}
     side = sidecar_path(dst)
     record = result_record("export-onnx", results, config={"run": str(run_or_pt), "tolerance": tolerance,
-                                                            "n_states": len(frames)}, seed=seed)
+                                                            "n_states": len(frames),
+                                                            "states_from": None if states_from is None
+                                                            else str(states_from)}, seed=seed)
     write_json_atomic(side, {"sha256": digest, "bytes": results["bytes"], "trained": True, **record})
     if (dst.parent / DIR_MANIFEST_NAME).is_file():  # a manifest beside the model must list its new sha256
         update_dir_manifest(dst.parent, [dst.name, side.name])

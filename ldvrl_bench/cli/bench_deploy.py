@@ -72,7 +72,8 @@ def quantize_cmd(
     test_states: int = typer.Option(300, min=1, help="Held-out states (agreement with fp32; other episodes)."),
     threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads."),
     min_time: float = typer.Option(2.0, min=0.0, help="Timed seconds per variant."),
-    out: Path | None = typer.Option(None, "--out", help="Write quantize.json and the variants' .onnx here."),
+    out: Path | None = typer.Option(None, "--out", help="Write the result record (quantize.json) into this directory."),
+    models_out: Path | None = typer.Option(None, "--models-out", help="Keep the variants' .onnx files here."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """int8 (static QDQ, calibrated on recorded states; dynamic), fp16 and bf16 variants of the policy beside fp32:
@@ -81,10 +82,11 @@ def quantize_cmd(
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     res = run_quantize(model, run, calib_states=calib_states, test_states=test_states, threads=threads,
-                       min_time_s=min_time, out_dir=out)
+                       min_time_s=min_time, out_dir=models_out)
     record = result_record("bench-quantize", res, config={"model": str(model), "run": str(run), "threads": threads,
                                                           "calib_states": calib_states, "test_states": test_states})
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out / "quantize.json", record)
     if as_json:
         typer.echo(json.dumps(res, indent=2))

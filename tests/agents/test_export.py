@@ -219,3 +219,13 @@ def test_shipped_onnx_matches_its_source_manifest_and_sidecar():
     policy = OnnxPolicy(onnx_path)
     assert policy.source_sha256 == hashlib.sha256(pt.read_bytes()).hexdigest()
     assert policy.spec == FrameSpec() and policy.encoder == "stack"
+
+
+def test_check_states_can_come_from_a_recording(tmp_path):
+    recording = Path(__file__).resolve().parents[2] / "datasets" / "dqn-episodes.npz"
+    res = ex.export_model(WEIGHTS / "dqn-depth-stack.pt", tmp_path / "dqn.onnx", states_from=recording)
+    par = res["parity"]
+    assert par["ok"] and par["n_states"] == 243 and par["states"].startswith("243 decisions of the recording")
+    # a recording of other frames is refused, naming both layouts
+    with pytest.raises(ValueError, match="has frames .* the model reads"):
+        ex.export_model(_tiny_model(tmp_path), tmp_path / "tiny.onnx", states_from=recording)
