@@ -60,7 +60,8 @@ def latest_checkpoint(ckpt_root: Path) -> Path:
     """
     latest = ckpt_root / "LATEST"
     if not latest.is_file():
-        raise ValueError(f"no checkpoint to resume from: {latest} does not exist")
+        raise ValueError(f"no checkpoint to resume from: {latest} does not exist (a run stopped before its first "
+                         f"checkpoint has nothing to resume: start it again with a new --out)")
     name = read_json_key(latest, "checkpoint", "checkpoint pointer")
     if not isinstance(name, str) or not name.startswith("ckpt-") or "/" in name:
         raise ValueError(f"checkpoint pointer is corrupt or truncated: {latest} (checkpoint {name!r})")
