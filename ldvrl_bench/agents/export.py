@@ -144,7 +144,8 @@ def load_q_network(run_or_pt: str | os.PathLike[str]) -> LoadedQNetwork:
     net = getattr(agent, "q", None)
     if algo != "dqn" or not isinstance(net, QNetwork):
         raise ValueError(f"{path} holds a {algo!r} agent; export writes a DQN's Q-network (algo 'dqn')")
-    net = copy.deepcopy(net).float().to(memory_format=torch.contiguous_format).eval()
+    # the stubs omit Module.to(memory_format=...); training may have made it channels_last
+    net = copy.deepcopy(net).float().to(memory_format=torch.contiguous_format).eval()  # type: ignore[call-overload]
     return LoadedQNetwork(net=net, spec=net.spec, encoder=net.config.encoder, algo=algo,
                           speeds=_speeds_from_record(rec), source=path, source_sha256=sha256_file(path), record=rec)
 
@@ -176,7 +177,7 @@ def export_onnx_bytes(net: QNetwork, metadata: dict[str, str], opset: int = OPSE
     with warnings.catch_warnings():
         # the exporter's deprecation notice, and the LSTM's notes on variable-length batches (ours are fixed)
         warnings.simplefilter("ignore")
-        torch.onnx.export(net, (frames, bbox), buf, dynamo=False, opset_version=opset,
+        torch.onnx.export(net, (frames, bbox), buf, dynamo=False, opset_version=opset,  # type: ignore[arg-type]
                           input_names=[frames_name, BBOX_INPUT], output_names=[Q_OUTPUT],
                           dynamic_axes={frames_name: {0: "batch"}, BBOX_INPUT: {0: "batch"}, Q_OUTPUT: {0: "batch"}})
     model = onnx.load_from_string(buf.getvalue())

@@ -135,7 +135,7 @@ def machine_rates(weights_nbytes: int, *, threads: int = 1, dram_bytes: int = 1 
     }
 
 
-def decision_floor(flops: int, nbytes: int, rates: dict[str, float]) -> dict[str, float]:
+def decision_floor(flops: int, nbytes: int, rates: dict[str, float]) -> dict[str, Any]:
     """The floor of one decision from its work and this machine's rates (all times in ms).
 
     Returns:
