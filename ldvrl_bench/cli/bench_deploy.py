@@ -65,9 +65,11 @@ def pipeline_cmd(
 
 
 def quantize_cmd(
-    model: Path = typer.Option(Path("weights/dqn.onnx"), "--model", help="The exported fp32 policy (.onnx)."),
-    run: Path = typer.Option(Path("weights/dqn-depth-stack.pt"), "--run",
-                             help="Its source model (flies the env to record calibration and held-out states)."),
+    model: Path | None = typer.Option(None, "--model", help="The exported fp32 policy (.onnx; default: the "
+                                                           "shipped weights/dqn.onnx)."),
+    run: Path | None = typer.Option(None, "--run", help="Its source model, which flies the env to record the "
+                                                        "calibration and held-out states (default: the shipped "
+                                                        "weights/dqn-depth-stack.pt)."),
     calib_states: int = typer.Option(300, min=1, help="Calibration states (static int8)."),
     test_states: int = typer.Option(300, min=1, help="Held-out states (agreement with fp32; other episodes)."),
     threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads."),
@@ -79,7 +81,11 @@ def quantize_cmd(
     """int8 (static QDQ, calibrated on recorded states; dynamic), fp16 and bf16 variants of the policy beside fp32:
     latency on one decision and action agreement with fp32 on held-out recorded states."""
     from ldvrl_bench.bench.quantize import run_quantize
+    from ldvrl_runtime.paths import shipped_file
     from ldvrl_runtime.provenance import result_record, write_json_atomic
+
+    model = model if model is not None else shipped_file("dqn.onnx")
+    run = run if run is not None else shipped_file("dqn-depth-stack.pt")
 
     res = run_quantize(model, run, calib_states=calib_states, test_states=test_states, threads=threads,
                        min_time_s=min_time, out_dir=models_out)

@@ -97,3 +97,14 @@ def test_unknown_variant_and_missing_model(tmp_path, tiny_onnx):
         qz.make_variant("int4", tiny_onnx[0], tmp_path / "x.onnx", tiny_onnx[1]["calib"], "depth_frames")
     with pytest.raises(ValueError, match="does not exist"):
         qz.run_quantize(tmp_path / "none.onnx", "x.pt", states=tiny_onnx[1])
+
+
+def test_cli_missing_model_is_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from ldvrl_bench.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "quantize", "--model", str(tmp_path / "none.onnx")])
+    assert r.exit_code == 2
+    assert r.output.strip().splitlines() == [f"error: --model {tmp_path / 'none.onnx'} does not exist (export one "
+                                             "with `ldvrl-bench export`)"]
