@@ -95,24 +95,38 @@ def export_onnx_cmd(
 
 @weights_app.command("verify")
 def verify(
-    path: Path = typer.Argument(..., help="A .weights or .onnx file."),
+    path: Path = typer.Argument(..., help="A model file: .weights (with --cfg), .cfg, .onnx (YOLO or policy) or .pt."),
     cfg: Path | None = typer.Option(None, help="The cfg a .weights file must match."),
 ) -> None:
-    """Check a model file: size vs cfg, git-LFS pointer, sha256 vs sidecar and folder manifest."""
+    """Check a model file: git-LFS pointer, sha256 vs sidecar and folder manifest, and what it holds.
+
+    .weights: size vs its cfg; .cfg: parses; .onnx: a YOLO export (its embedded cfg) or an exported policy
+    (the runtime's model contract); .pt: a shipped torch model (checked without loading it).
+    """
     from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_weights_file
-    from ldvrl_runtime.detectors.model_files import verify_model_file
+    from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
 
     with _named_files():
+        if not path.is_file() and not path.is_symlink():
+            raise FileNotFoundError(f"model file not found: {path}")
         if path.suffix == ".onnx":
-            from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
-
-            det = OnnxYoloDetector(path)
-            info = {"file": str(path), "kind": "onnx", "size": f"{det.net_w}x{det.net_h}",
-                    "fixed_input_size": det.fixed_size, "classes": det.cfg.classes, "trained": det.trained,
-                    "sha256": det.file_check["sha256"]}
+            info = _verify_onnx(path)
+        elif path.suffix == ".cfg":
+            c = DarknetCfg.from_file(path)
+            check = verify_model_file(path, regenerate_command("cfgs", folder=path.parent))
+            info = {"file": str(path), "kind": "darknet-cfg", "layers": len(c.layers), "classes": c.classes,
+                    "channels": c.channels, "param_count": c.param_count, "sha256": check["sha256"],
+                    "in_manifest": check["dir_manifest"]}
+        elif path.suffix == ".pt":
+            hint = f"git checkout -- {path} (or ship the model again from its run)"
+            check_not_pointer(path, "a torch model", hint)
+            check = verify_model_file(path, hint)
+            info = {"file": str(path), "kind": "torch-model", "sha256": check["sha256"],
+                    "in_manifest": check["dir_manifest"], "sidecar": check["sidecar"] is not None}
         else:
             if cfg is None:
-                raise ValueError("--cfg is required to verify a .weights file")
+                raise ValueError(f"--cfg is required to verify {path} as darknet weights (.weights; other kinds: "
+                                 ".cfg, .onnx, .pt)")
             c = DarknetCfg.from_file(cfg)
             header = check_weights_file(path, c)
             check = verify_model_file(path, regenerate_command("weights", cfg=cfg, path=path))
@@ -120,6 +134,27 @@ def verify(
                     "header": f"{header.major}.{header.minor}.{header.revision}", "seen": header.seen,
                     "sha256": check["sha256"], "sidecar": check["sidecar"] is not None, "trained": check["trained"]}
     typer.echo(json.dumps(info, indent=2))
+
+
+def _verify_onnx(path: Path) -> dict[str, object]:
+    """A YOLO export (``ldvrl.darknet_cfg`` metadata) or an exported policy (``ldvrl.format``), each by its loader."""
+    from ldvrl_runtime.detectors.model_files import check_not_pointer
+    from ldvrl_runtime.detectors.onnx_yolo import META_CFG, OnnxYoloDetector
+    from ldvrl_runtime.ort_session import open_session, session_options
+
+    check_not_pointer(path, "an ONNX model", regenerate_command("onnx", path=path))
+    meta = open_session(path, session_options()).get_modelmeta().custom_metadata_map
+    if META_CFG in meta:
+        det = OnnxYoloDetector(path)
+        return {"file": str(path), "kind": "yolo-onnx", "size": f"{det.net_w}x{det.net_h}",
+                "fixed_input_size": det.fixed_size, "classes": det.cfg.classes, "trained": det.trained,
+                "sha256": det.file_check["sha256"]}
+    if "ldvrl.format" in meta:
+        from ldvrl_runtime.policy import OnnxPolicy
+
+        return {"file": str(path), "kind": "policy-onnx", **OnnxPolicy(path).describe()}
+    raise ValueError(f"{path} is an ONNX model without ldvrl metadata: neither a YOLO export "
+                     f"(`{regenerate_command('onnx', path=path)}`) nor an exported policy (`ldvrl-bench export`)")
 
 
 @weights_app.command("ensure")

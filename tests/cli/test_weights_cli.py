@@ -124,3 +124,32 @@ def test_ensure_names_the_valid_architectures():
     assert res.exit_code == 2 and res.output.strip() == "error: --arch must be one of yolov4-tiny, yolov4, got 'yolov9'"
     res = runner.invoke(app, ["weights", "ensure", "--classes", "3"])
     assert res.exit_code == 2 and "--classes must be one of 1, 80 (the shipped cfgs), got 3" in res.output
+
+
+def test_verify_knows_every_shipped_kind():
+    root = Path(__file__).resolve().parents[2] / "weights"
+    kinds = {}
+    for name in ("dqn.onnx", "dqn-depth-stack.pt", "yolov4-tiny-1cls-rgb.cfg"):
+        if not (root / name).is_file():
+            continue
+        res = runner.invoke(app, ["weights", "verify", str(root / name)])
+        assert res.exit_code == 0, res.output
+        kinds[name] = json.loads(res.output)
+    assert kinds["dqn-depth-stack.pt"]["kind"] == "torch-model" and kinds["dqn-depth-stack.pt"]["in_manifest"]
+    cfg = kinds["yolov4-tiny-1cls-rgb.cfg"]
+    assert cfg["kind"] == "darknet-cfg" and cfg["layers"] == 38 and cfg["in_manifest"]
+    if "dqn.onnx" in kinds:
+        assert kinds["dqn.onnx"]["kind"] == "policy-onnx" and kinds["dqn.onnx"]["n_actions"] == 8
+
+
+def test_verify_refuses_an_edited_shipped_model(tmp_path):
+    root = Path(__file__).resolve().parents[2] / "weights"
+    (tmp_path / "manifest.json").write_bytes((root / "manifest.json").read_bytes())
+    edited = tmp_path / "dqn-depth-stack.pt"
+    data = bytearray((root / "dqn-depth-stack.pt").read_bytes())
+    data[-1] ^= 1  # one bit
+    edited.write_bytes(bytes(data))
+    res = runner.invoke(app, ["weights", "verify", str(edited)])
+    assert res.exit_code == 2 and "does not match" in res.output and "the shipped file was edited" in res.output
+    res = runner.invoke(app, ["weights", "verify", str(tmp_path / "nope.weights")])
+    assert res.exit_code == 2 and "model file not found" in res.output
