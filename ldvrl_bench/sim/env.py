@@ -89,7 +89,7 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
 
     Raises:
         ValueError: a bad argument or config field, or more obstacles than the area holds (the message
-            says how many it held; the default area holds 428-476 by world seed, docs/environment.md).
+            says how many it held; the default area holds 408-480 by world seed, docs/environment.md).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}

@@ -53,8 +53,9 @@ MAX_OBSTACLE_RADIUS_M = math.hypot(3.0, 3.0)
 OBSTACLE_GAP_M = 0.5
 # Placement gives up after this many draws in a row that fit nowhere, whatever ``n`` is: so a request
 # that fails placed exactly the obstacles that fit (any smaller ``n`` gets the same first ones), and
-# finding out costs seconds, not minutes. Measured on the default area (docs/environment.md): 428-476
-# fit by world seed; the longest run of failures before any of the first 400 was placed is far shorter.
+# finding out costs seconds, not minutes. Measured on the default area (docs/environment.md): 408-480
+# fit by world seed (0-19), and no count that the earlier rule (give up after 200 n draws) placed whole
+# is refused (world seeds 0-9): every layout it built is built again, draw for draw.
 MAX_FAILED_DRAWS_IN_A_ROW = 20_000
 
 
