@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gc
-import os
 import time
 from typing import Any
 
@@ -12,18 +11,7 @@ import pybullet as p
 
 from ldvrl_bench.sim import EnvConfig, TrackingEnv
 from ldvrl_bench.sim.world import view_matrix
-
-
-def rss_bytes() -> int:
-    """Resident set size of this process now (Linux /proc; 0 where unavailable)."""
-    try:
-        with open(f"/proc/{os.getpid()}/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
+from ldvrl_runtime.provenance import rss_bytes
 
 
 def bench_env(steps: int = 300, seed: int = 0, config: EnvConfig | None = None,
