@@ -69,7 +69,8 @@ class EnvConfig:
 
     Attributes:
         area_m: (x, y) size of the rectangular area in metres (paper 4.1: about 11,500 m^2).
-        n_obstacles: obstacles scattered from the world seed (boxes, cylinders, spheres, trees).
+        n_obstacles: obstacles scattered from the world seed (boxes, cylinders, spheres, trees); more
+            than the area holds (408-480 by world seed for the defaults) is refused when the env is built.
         obstacle_clearance_m: minimum gap between an obstacle's footprint and the target's path.
         world_seed: seed of the obstacle layout; None draws a new world from every reset seed.
         target_kind: "vehicle" (a car of boxes) or "person" (cylinder body and sphere head).

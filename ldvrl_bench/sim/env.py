@@ -35,8 +35,8 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
     ``Discrete(8)``, paper Table 1: 0 MoveRight, 1 MoveLeft, 2 TurnRight, 3 TurnLeft, 4 MoveUp,
     5 MoveDown, 6 MoveForward, 7 Hover, at the speeds of ``config.speeds`` (default 2 m/s horizontal,
     1 m/s vertical, 45 deg/s yaw). Each action's velocity is commanded for ``action_duration_s`` (0.5 s);
-    the next observation's frames are captured during it, ``frame_interval_s`` (0.1 s) apart. Anything
-    but an integer in [0, 7] (numpy integers included) is a ValueError.
+    the next observation's frames are captured during it, ``frame_interval_s`` (0.1 s) apart. An
+    integer in [0, 7] (a numpy integer or 0-d integer array too); anything else is a ValueError.
 
     ## Observation Space
     A ``Dict``; which keys depends on ``obs_mode``:
