@@ -59,6 +59,8 @@ def cfgs(
 
     from ldvrl_bench.yolo.cfgs import write_shipped_cfgs
 
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out must be a folder, but {out} is a file")
     if not check:
         written = write_shipped_cfgs(out)
         typer.echo(f"wrote {len(written)} cfgs and {out / 'manifest.json'}")

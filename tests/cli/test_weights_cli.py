@@ -153,3 +153,11 @@ def test_verify_refuses_an_edited_shipped_model(tmp_path):
     assert res.exit_code == 2 and "does not match" in res.output and "the shipped file was edited" in res.output
     res = runner.invoke(app, ["weights", "verify", str(tmp_path / "nope.weights")])
     assert res.exit_code == 2 and "model file not found" in res.output
+
+
+def test_cfgs_out_must_be_a_folder(tmp_path):
+    mine = tmp_path / "notes.txt"
+    mine.write_text("mine")
+    res = runner.invoke(app, ["weights", "cfgs", "--out", str(mine)])
+    assert res.exit_code == 2 and f"--out must be a folder, but {mine} is a file" in res.output
+    assert mine.read_text() == "mine"
