@@ -23,9 +23,9 @@ def record(
 ) -> None:
     """Fly the simulator with a reference policy and record the newest frame of each observation."""
     from ldvrl_bench.bench.frames_sample import load_sample, record_sample
+    from ldvrl_runtime.fileio import check_new_file
 
-    if out.exists() and not force:
-        raise ValueError(f"{out} exists; pass --force to replace it")
+    check_new_file(out, force=force)
     path = record_sample(out, frames=frames, seed=seed, policy=policy)
     s = load_sample(path)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes): {len(s)} frames, target visible in "
