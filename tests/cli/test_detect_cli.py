@@ -189,3 +189,17 @@ def test_interleaved_rounds_pool_samples_per_config(sample_path, micro_cfgs, tmp
         assert r["rounds"] == 3 and r["n"] == 6 and len(r["samples_ms"]) == 6
     with pytest.raises(ValueError, match="rounds"):
         run_detect_interleaved(cfgs, rounds=0)
+
+
+def test_out_never_replaces_a_users_file_without_force(tmp_path, sample_path):
+    mine = tmp_path / "mine.json"
+    mine.write_text("mine")
+    res = runner.invoke(app, ["detect", "--method", "seg", "--sample", str(sample_path), "--out", str(mine), *FAST])
+    assert res.exit_code == 2 and f"--out {mine} exists; pass --force" in res.output and mine.read_text() == "mine"
+    res = runner.invoke(app, ["detect", "--method", "seg", "--sample", str(sample_path), "--out", str(mine), "--force",
+                              *FAST])
+    assert res.exit_code == 0 and json.loads(mine.read_text())["method"] == "seg"
+    res = runner.invoke(app, ["detect", "--compare", "--out", str(tmp_path)])  # holds mine.json
+    assert res.exit_code == 2 and "already holds files; pass --force" in res.output
+    res = runner.invoke(app, ["detect", "--compare", "--out", str(mine)])
+    assert res.exit_code == 2 and "is a file; --compare writes a folder" in res.output
