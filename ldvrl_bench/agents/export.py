@@ -58,6 +58,11 @@ DEFAULT_TOLERANCE = 1e-4
 DEFAULT_CHECK_STATES = 300
 #: Policies that fly the simulator while check states are collected, episode by episode in turn.
 STATE_POLICIES = ("model", "servo")
+#: Precisions an export can be written in: the exact fp32 graph, or its big fully connected layer as
+#: blockwise int8 weights (``bench/quantize.blockwise_int8``; docs/deployment.md, quantisation).
+PRECISIONS = ("fp32", "int8-blockwise-fc")
+#: Action agreement with torch that a reduced-precision export needs (fp32 needs every action and 1e-4).
+DEFAULT_MIN_AGREEMENT = 0.99
 #: Command that regenerates the shipped ONNX model (quoted in errors and docs).
 SHIP_COMMAND = "ldvrl-bench export --run weights/dqn-depth-stack.pt --out weights/dqn.onnx --force"
 
@@ -337,7 +342,8 @@ def parity(session: Any, net: QNetwork, frames: np.ndarray, bbox: np.ndarray,
 def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str], *, force: bool = False,
                  n_states: int = DEFAULT_CHECK_STATES, seed: int = 0, tolerance: float = DEFAULT_TOLERANCE,
                  states: tuple[np.ndarray, np.ndarray] | None = None,
-                 states_from: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+                 states_from: str | os.PathLike[str] | None = None, precision: str = "fp32",
+                 min_agreement: float = DEFAULT_MIN_AGREEMENT) -> dict[str, Any]:
     """Export a trained DQN to ``out`` (ONNX), check it, write it and its sidecar atomically.
 
     Args:
@@ -349,6 +355,9 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
         tolerance: the largest |dQ| accepted.
         states: check states to use instead of collecting them (normalised frames, bbox).
         states_from: a recording (``ldvrl-bench dataset episodes``) whose decisions are the check states.
+        precision: one of :data:`PRECISIONS`. A reduced precision is checked by action agreement with torch
+            (at least ``min_agreement``) instead of ``tolerance``; its max |dQ| is reported all the same.
+        min_agreement: the agreement a reduced-precision export needs.
 
     Returns:
         The report (also the sidecar's ``results``): paths, sha256s, parity figures.
@@ -366,6 +375,10 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
         raise ValueError(f"--out {dst} exists; pass --force to replace it")
     if not tolerance > 0:
         raise ValueError(f"tolerance must be > 0, got {tolerance}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if not 0.0 < min_agreement <= 1.0:
+        raise ValueError(f"min_agreement must be in (0, 1], got {min_agreement}")
     loaded = load_q_network(run_or_pt)
     meta = onnx_metadata(loaded.spec, loaded.encoder, loaded.n_actions, loaded.speeds, loaded.algo,
                          str(run_or_pt), loaded.source_sha256)
@@ -380,10 +393,24 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
     with tempfile.TemporaryDirectory(prefix="ldvrl-export-") as tmp:  # check the bytes before they land
         candidate = Path(tmp) / dst.name
         candidate.write_bytes(data)
+        if precision != "fp32":
+            from ldvrl_bench.bench.quantize import blockwise_int8
+
+            fp32 = Path(tmp) / f"fp32-{dst.name}"
+            candidate.rename(fp32)
+            if blockwise_int8(fp32, candidate) == 0:
+                raise ValueError(f"{loaded.source} has no fully connected layer large enough for {precision}")
+            data = candidate.read_bytes()
         check = parity(ort_session(candidate), loaded.net, frames, bbox, tolerance)
     check["states"] = given or (f"{len(frames)} steps of real episodes (the model and the servo flying its env, "
                                 f"seed {seed})")
-    if not check["ok"]:
+    if precision != "fp32":
+        check["min_agreement"] = min_agreement
+        check["ok"] = bool(check["argmax_agreement"] >= min_agreement)
+        if not check["ok"]:
+            raise RuntimeError(f"{precision} export agrees with torch on {100 * check['argmax_agreement']:.2f}% of "
+                               f"{check['n_states']} states (needs {100 * min_agreement:.2f}%); nothing written")
+    elif not check["ok"]:
         raise RuntimeError(f"exported model disagrees with torch: max |dQ| {check['max_abs_dq']:.2e} "
                            f"(tolerance {tolerance:g}), {check['disagreements_outside_ties']} action(s) differ "
                            f"on {check['n_states']} states; nothing written")
@@ -392,9 +419,10 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
     digest = sha256_file(dst)
     results = {"onnx": str(dst), "sha256": digest, "bytes": dst.stat().st_size, "source": str(loaded.source),
                "source_sha256": loaded.source_sha256, "opset": OPSET, "exporter": "torch.onnx.export(dynamo=False)",
-               "metadata": meta, "parity": check}
+               "precision": precision, "metadata": meta, "parity": check}
     side = sidecar_path(dst)
     record = result_record("export-onnx", results, config={"run": str(run_or_pt), "tolerance": tolerance,
+                                                            "precision": precision, "min_agreement": min_agreement,
                                                             "n_states": len(frames),
                                                             "states_from": None if states_from is None
                                                             else str(states_from)}, seed=seed)

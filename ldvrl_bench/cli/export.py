@@ -18,21 +18,28 @@ def export(
     states_from: Path | None = typer.Option(None, "--states-from",
                                             help="Check on a recording's decisions instead (ldvrl-bench dataset "
                                                  "episodes), e.g. datasets/dqn-episodes.npz."),
-    tolerance: float = typer.Option(1e-4, help="Largest |Q_onnx - Q_torch| accepted."),
+    tolerance: float = typer.Option(1e-4, help="Largest |Q_onnx - Q_torch| accepted (fp32)."),
+    precision: str = typer.Option("fp32", help="fp32 (exact), or int8-blockwise-fc: the big fully connected layer "
+                                               "as blockwise int8 weights (0.44x the latency here; checked by "
+                                               "action agreement, see docs/deployment.md)."),
+    min_agreement: float = typer.Option(0.99, help="Action agreement with torch a reduced precision needs."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
     """Export the Q-network to ONNX (the runtime's contract: named inputs, dynamic batch, metadata), check it
     against torch on recorded states, and write it with a sidecar manifest (sha256, parity figures)."""
     from ldvrl_bench.agents.export import export_model
 
-    res = export_model(run, out, force=force, n_states=states, seed=seed, tolerance=tolerance, states_from=states_from)
+    res = export_model(run, out, force=force, n_states=states, seed=seed, tolerance=tolerance, states_from=states_from,
+                       precision=precision, min_agreement=min_agreement)
     if as_json:
         typer.echo(json.dumps(res, indent=2))
         return
     par = res["parity"]
-    typer.echo(f"wrote {res['onnx']} ({res['bytes'] / 1e6:.1f} MB, sha256 {res['sha256'][:12]}...) from "
-               f"{res['source']} (sha256 {res['source_sha256'][:12]}...)")
+    typer.echo(f"wrote {res['onnx']} ({res['precision']}, {res['bytes'] / 1e6:.1f} MB, sha256 {res['sha256'][:12]}...) "
+               f"from {res['source']} (sha256 {res['source_sha256'][:12]}...)")
+    need = (f"tolerance {par['tolerance']:g}" if res["precision"] == "fp32"
+            else f"needs >= {100 * par['min_agreement']:.2f}% agreement")
     typer.echo(f"parity on {par['n_states']} recorded states ({par['states']}): max |dQ| = {par['max_abs_dq']:.2e} "
-               f"(tolerance {par['tolerance']:g}, |Q| up to {par['q_abs_max']:.2f}), argmax agreement "
-               f"{100 * par['argmax_agreement']:.2f}% ({par['near_ties']} near-ties)")
+               f"(|Q| up to {par['q_abs_max']:.2f}), argmax agreement {100 * par['argmax_agreement']:.2f}% "
+               f"({par['near_ties']} near-ties); {need}")
     typer.echo(f"sidecar {res['sidecar']}" + (f"; manifest {res['manifest']} updated" if "manifest" in res else ""))

@@ -170,6 +170,7 @@ def test_cli_refuses_to_overwrite_without_force(tmp_path):
     ("ddpg", "export writes a DQN's Q-network"),
     ("bad_out", "must end in .onnx"),
     ("tolerance", "tolerance must be > 0"),
+    ("precision", "precision must be one of fp32, int8-blockwise-fc, got 'int4'"),
 ])
 def test_cli_bad_inputs_are_one_line(tmp_path, case, message):
     out, extra = tmp_path / "m.onnx", []
@@ -188,6 +189,8 @@ def test_cli_bad_inputs_are_one_line(tmp_path, case, message):
         run, out = _tiny_model(tmp_path), tmp_path / "m.pt"
     elif case == "tolerance":
         run, extra = _tiny_model(tmp_path), ["--tolerance", "0"]
+    elif case == "precision":
+        run, extra = _tiny_model(tmp_path), ["--precision", "int4"]
     r = _cli("--run", str(run), "--out", str(out), *extra)
     assert r.exit_code == 2, r.output
     lines = r.output.strip().splitlines()
@@ -229,3 +232,54 @@ def test_check_states_can_come_from_a_recording(tmp_path):
     # a recording of other frames is refused, naming both layouts
     with pytest.raises(ValueError, match="has frames .* the model reads"):
         ex.export_model(_tiny_model(tmp_path), tmp_path / "tiny.onnx", states_from=recording)
+
+
+# ------------------------------------------------------------------------------------ reduced precision
+
+BIG_FC_NET = NetworkConfig(conv_layers=((4, 3, 2), (16, 3, 1)), fc_dims=(16,), head_hidden=())  # K = 16*15*29
+
+
+def test_int8_blockwise_export_is_checked_by_agreement_and_loads_in_the_runtime(tmp_path):
+    torch.manual_seed(0)
+    agent = DQNAgent(DQNConfig(network=BIG_FC_NET), TOY_SPEC["depth"])
+    pt = tmp_path / "big.pt"
+    save_model(pt, agent, RunConfig(env="toy"), TOY_SPEC["depth"], episode=1)
+    out = tmp_path / "big-int8.onnx"
+    res = ex.export_model(pt, out, n_states=40, precision="int8-blockwise-fc", min_agreement=0.5)
+    assert res["precision"] == "int8-blockwise-fc" and res["parity"]["min_agreement"] == 0.5
+    assert res["parity"]["ok"] == (res["parity"]["argmax_agreement"] >= 0.5)
+    ops = [n.op_type for n in onnx.load(str(out)).graph.node]
+    assert ops.count("MatMulNBits") == 1 and ops.count("Gemm") == 1  # the 6960-wide layer; the head stays fp32
+    assert {p.key for p in onnx.load(str(out)).metadata_props} == set(METADATA_KEYS)
+    assert OnnxPolicy(out).n_actions == 8
+    assert json.loads(sidecar_path(out).read_text())["results"]["precision"] == "int8-blockwise-fc"
+
+
+def test_int8_export_below_the_agreement_bar_writes_nothing(tmp_path, monkeypatch):
+    torch.manual_seed(0)
+    agent = DQNAgent(DQNConfig(network=BIG_FC_NET), TOY_SPEC["depth"])
+    pt = tmp_path / "big.pt"
+    save_model(pt, agent, RunConfig(env="toy"), TOY_SPEC["depth"], episode=1)
+    real = ex.torch_q_values
+
+    def shuffled(*a, **k):  # torch "prefers" a different action in every state
+        q = real(*a, **k)
+        return np.roll(q, 1, axis=1) + np.eye(8, dtype=np.float32)[(q.argmax(1) + 3) % 8] * 100
+
+    monkeypatch.setattr(ex, "torch_q_values", shuffled)
+    out = tmp_path / "bad-int8.onnx"
+    with pytest.raises(RuntimeError, match=r"agrees with torch on 0\.00% of 20 states \(needs 99\.00%\)"):
+        ex.export_model(pt, out, n_states=20, precision="int8-blockwise-fc")
+    assert not out.exists()
+
+
+def test_shipped_int8_onnx_matches_its_manifest_and_passed_its_check():
+    path = WEIGHTS / "dqn-int8.onnx"
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert json.loads((WEIGHTS / "manifest.json").read_text())["files"]["dqn-int8.onnx"]["sha256"] == digest
+    side = json.loads(sidecar_path(path).read_text())
+    assert side["sha256"] == digest and side["results"]["precision"] == "int8-blockwise-fc"
+    par = side["results"]["parity"]
+    assert par["ok"] and par["n_states"] >= 200 and par["argmax_agreement"] >= 0.99
+    policy = OnnxPolicy(path)
+    assert policy.source_sha256 == hashlib.sha256((WEIGHTS / "dqn-depth-stack.pt").read_bytes()).hexdigest()
