@@ -31,7 +31,7 @@ def init(
     cfg: Path = typer.Option(..., help="Darknet .cfg the weights are for (e.g. weights/yolov4-tiny-1cls-rgb.cfg)."),
     seed: int = typer.Option(0, min=0, help="RNG seed: the same seed gives the same bytes."),
     out: Path = typer.Option(..., help="Destination .weights (a sidecar <out>.manifest.json is written too)."),
-    force: bool = typer.Option(False, help="Overwrite a file whose sidecar says it is trained."),
+    force: bool = typer.Option(False, help="Replace an existing --out (even one whose sidecar says it is trained)."),
 ) -> None:
     """Write seeded, UNTRAINED darknet weights for latency work, with a sidecar manifest.
 
@@ -40,10 +40,12 @@ def init(
     """
     from ldvrl_bench.yolo.files import init_weights_file
     from ldvrl_runtime.detectors.model_files import read_sidecar
+    from ldvrl_runtime.fileio import check_new_file
 
-    side = read_sidecar(out) if out.exists() else None
+    side = read_sidecar(out) if out.is_file() else None
     if side and side.get("trained") and not force:
         raise ValueError(f"{out} holds trained weights (its sidecar says so); pass --force to overwrite")
+    check_new_file(out, force=force)
     with _named_files():
         path = init_weights_file(cfg, seed, out)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes, seed {seed}, untrained) and {path.name}.manifest.json")
@@ -82,14 +84,17 @@ def export_onnx_cmd(
     out: Path = typer.Option(..., help="Destination .onnx (a sidecar manifest is written too)."),
     size: str | None = typer.Option(None, help="Fixed input size WxH (default: the cfg's [net] size)."),
     dynamic_size: bool = typer.Option(False, "--dynamic-size", help="Symbolic input height/width (any size)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
 ) -> None:
     """Export darknet cfg + weights to ONNX (opset 18), raw head outputs, cfg embedded in the metadata."""
     from ldvrl_bench.yolo.files import export_onnx_file
     from ldvrl_runtime.detectors.yolo_layout import parse_size
+    from ldvrl_runtime.fileio import check_new_file
 
     wh = parse_size(size) if size else None
     if wh and dynamic_size:
         raise ValueError("--size and --dynamic-size are exclusive")
+    check_new_file(out, force=force)
     with _named_files():
         path = export_onnx_file(cfg, weights, out, size=wh, dynamic_size=dynamic_size)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes)")

@@ -46,6 +46,19 @@ def test_init_refuses_to_overwrite_trained_weights(tmp_path):
     assert runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(out), "--force"]).exit_code == 0
 
 
+def test_init_and_export_never_replace_a_file_without_force(tmp_path):
+    cfg = _cfg(tmp_path)
+    mine = tmp_path / "mine.bin"
+    mine.write_text("mine")
+    res = runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(mine)])
+    assert res.exit_code == 2 and f"--out {mine} exists; pass --force" in res.output
+    w = tmp_path / "w.weights"
+    assert runner.invoke(app, ["weights", "init", "--cfg", str(cfg), "--out", str(w)]).exit_code == 0
+    res = runner.invoke(app, ["weights", "export-onnx", "--cfg", str(cfg), "--weights", str(w), "--out", str(mine)])
+    assert res.exit_code == 2 and f"--out {mine} exists; pass --force" in res.output
+    assert mine.read_text() == "mine"
+
+
 def test_init_with_a_missing_cfg_is_a_clear_error(tmp_path):
     res = runner.invoke(app, ["weights", "init", "--cfg", str(tmp_path / "no.cfg"), "--out", str(tmp_path / "w")])
     assert res.exit_code == 2

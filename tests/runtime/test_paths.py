@@ -41,7 +41,7 @@ def test_shipped_folders_in_a_checkout_and_their_override(monkeypatch, tmp_path)
 
 def test_pointer_files_are_refused_with_the_fetch_and_regenerate_commands(tmp_path):
     cmd = regenerate_command("onnx", path="m.onnx")
-    assert cmd == "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out m.onnx"
+    assert cmd == "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out m.onnx --force"
     lfs = tmp_path / "m.onnx"
     lfs.write_text("version https://git-lfs.github.com/spec/v1\noid sha256:ab\nsize 5\n")
     with pytest.raises(ValueError, match=r"git-LFS pointer .* not an ONNX model: run `git lfs pull` or regenerate "

@@ -33,8 +33,8 @@ GIT_ANNEX_MARKER = "annex/objects/"
 #: THE commands that recreate each kind of file, quoted by every "missing / stale / pointer" error.
 REGENERATE_COMMANDS = {
     "cfgs": "ldvrl-bench weights cfgs --out {folder}",
-    "weights": "ldvrl-bench weights init --cfg {cfg} --seed 0 --out {path}",
-    "onnx": "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out {path}",
+    "weights": "ldvrl-bench weights init --cfg {cfg} --seed 0 --out {path} --force",
+    "onnx": "ldvrl-bench weights export-onnx --cfg CFG --weights WEIGHTS --out {path} --force",
     "sample": "ldvrl-bench dataset record --out {path} --frames 96 --seed 0 --force",
 }
 
