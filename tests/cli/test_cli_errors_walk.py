@@ -7,7 +7,7 @@ with exactly one non-empty line, starting ``error:`` and naming the bad value, a
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -111,5 +111,3 @@ def test_help_of_every_command_exits_0():
         code, output, _ = _invoke(command, ["--help"])
         assert code == 0 and "Usage" in output, f"{command} --help -> {code}: {output[:200]!r}"
 
-
-_: Callable[..., object] = commands  # (exported for the lead's ad-hoc walks)
