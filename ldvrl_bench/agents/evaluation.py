@@ -22,9 +22,10 @@ from ldvrl_bench.agents.baselines import BASELINES, make_policy
 from ldvrl_bench.agents.envs import make_env
 from ldvrl_bench.agents.episodes import EpisodePolicy, ObservationPolicy, run_episode
 from ldvrl_bench.agents.model_io import load_model
-from ldvrl_bench.agents.training import RunConfig, eval_env_seed
+from ldvrl_bench.agents.training import RunConfig
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.policy import Policy
+from ldvrl_runtime.seeds import eval_env_seeds
 from ldvrl_runtime.stats import bootstrap_ci
 
 POLICIES = BASELINES
@@ -126,7 +127,7 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if not seeds:
         raise ValueError("seeds must name at least one evaluation seed")
-    env_seeds = [eval_env_seed(int(s), i) for s in seeds for i in range(episodes)]
+    env_seeds = eval_env_seeds(seeds, episodes)
     sources: list[Source] = []
     for run in runs:
         model = model_file_of(run)

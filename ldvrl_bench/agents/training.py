@@ -43,6 +43,7 @@ from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic
 from ldvrl_runtime.frames import INPUT_KINDS, FrameSpec
 from ldvrl_runtime.provenance import peak_rss_bytes, read_json_key, result_record
+from ldvrl_runtime.seeds import train_env_seed  # THE seed rules (torch-free), re-exported
 
 #: CSV columns that measure time (differ between otherwise identical runs).
 TIME_FIELDS = ("env_s", "update_s", "act_s", "wall_s")
@@ -104,19 +105,6 @@ class RunConfig:
     def from_dict(cls, d: dict[str, Any]) -> RunConfig:
         """THE config rule: unknown keys refused by name, missing ones get their defaults."""
         return config_from_dict(cls, d)
-
-
-# ----------------------------------------------------------------------------------------- seeds
-
-
-def train_env_seed(seed: int, env_episode: int) -> int:
-    """Env seed of the ``env_episode``-th reset of a training run (even; evaluation seeds are odd)."""
-    return 2 * (seed * 1_000_003 + env_episode)
-
-
-def eval_env_seed(seed: int, episode: int) -> int:
-    """Env seed of evaluation episode ``episode`` under evaluation seed ``seed`` (odd: never trained on)."""
-    return 2 * (seed * 1_000_003 + episode) + 1
 
 
 # ------------------------------------------------------------------------------------ run records

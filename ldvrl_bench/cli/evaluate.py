@@ -10,32 +10,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ldvrl_runtime.seeds import parse_seeds
+
 #: Requests with more episodes than this in total say how many they will run before starting.
 ANNOUNCE_EPISODES = 1_000
-
-
-def parse_seeds(text: str) -> list[int]:
-    """"0,1,2" or "0-4" or "3" -> list of ints (ValueError naming the bad part)."""
-    out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if "-" in part[1:]:
-                a, b = (int(x) for x in part.split("-", 1))
-                if b < a:
-                    raise ValueError(f"--seeds range {part!r} is reversed: write it low-high, e.g. {b}-{a}")
-                out += list(range(a, b + 1))
-            else:
-                out.append(int(part))
-        except ValueError as e:
-            if "reversed" in str(e):
-                raise
-            raise ValueError(f"--seeds must be integers like 0,1,2 or 0-4, got {text!r}") from e
-    if not out or min(out) < 0:
-        raise ValueError(f"--seeds must be non-negative integers, got {text!r}")
-    return out
 
 
 def evaluate(

@@ -73,8 +73,8 @@ def record_episodes(model: str, out: str | os.PathLike[str], *, episodes: int = 
         A summary: path, bytes, decisions, episodes (env seed, outcome, length each).
     """
     from ldvrl_bench.agents.episodes import run_episode
-    from ldvrl_bench.agents.training import eval_env_seed
     from ldvrl_bench.sim import EnvConfig, TrackingEnv
+    from ldvrl_runtime.seeds import eval_env_seed
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -18,13 +18,7 @@ from ldvrl_bench.sim.env import TrackingEnv
 from ldvrl_runtime.actions import N_ACTIONS, Action, ActionSpeeds, VelocityCommand
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.io.base import EpisodeEnd, EpisodeStart, Event, Frame
-
-
-def eval_env_seeds(seeds: Sequence[int], episodes: int) -> list[int]:
-    """The env seeds of ``evaluate``: episode i of evaluation seed s uses ``eval_env_seed(s, i)``."""
-    from ldvrl_bench.agents.training import eval_env_seed
-
-    return [eval_env_seed(int(s), i) for s in seeds for i in range(episodes)]
+from ldvrl_runtime.seeds import eval_env_seeds
 
 
 class SimSource:

@@ -17,31 +17,13 @@ import numpy as np
 import typer
 
 from ldvrl_runtime.cli_errors import OneLineErrorsCommand
+from ldvrl_runtime.seeds import parse_seeds
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
                   help="ldvrl-run: the deployable tracker runtime (numpy + OpenCV + ONNX Runtime only).")
 
 #: Default episodes of the simulator source (recordings default to all of theirs).
 SIM_EPISODES = 20
-
-
-def parse_seeds(text: str) -> list[int]:
-    """"0,1,2" or "0-4" or "3" -> list of non-negative ints (ValueError naming the text otherwise)."""
-    out: list[int] = []
-    try:
-        for part in (p.strip() for p in text.split(",")):
-            if not part:
-                continue
-            if "-" in part[1:]:
-                a, b = part.split("-", 1)
-                out += list(range(int(a), int(b) + 1))
-            else:
-                out.append(int(part))
-    except ValueError:
-        raise ValueError(f"--seeds must be integers like 0,1,2 or 0-4, got {text!r}") from None
-    if not out or min(out) < 0:
-        raise ValueError(f"--seeds must be non-negative integers like 0,1,2 or 0-4, got {text!r}")
-    return out
 
 
 def _version(value: bool) -> None:

@@ -11,13 +11,8 @@ from ldvrl_bench.agents.episodes import run_episodes
 from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.toy_env import ToyTrackingEnv
-from ldvrl_bench.agents.training import (
-    TIME_FIELDS,
-    RunConfig,
-    eval_env_seed,
-    train,
-    train_env_seed,
-)
+from ldvrl_bench.agents.training import TIME_FIELDS, RunConfig, train
+from ldvrl_runtime.seeds import eval_env_seed, train_env_seed
 
 SMALL_NET = NetworkConfig(fc_dims=(64, 64), head_hidden=(64,))
 #: a smaller toy world for the plumbing tests (the learning test uses the default one)

@@ -10,12 +10,12 @@ from typer.testing import CliRunner
 
 from ldvrl_bench.agents.baselines import ServoPolicy
 from ldvrl_bench.agents.episodes import run_episode
-from ldvrl_bench.agents.training import eval_env_seed
 from ldvrl_bench.cli import app
 from ldvrl_bench.data.episodes import record_episodes
 from ldvrl_bench.sim import EnvConfig, TrackingEnv
 from ldvrl_runtime.frames import quantize_depth
 from ldvrl_runtime.io import read_recording
+from ldvrl_runtime.seeds import eval_env_seed
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_DQN = ROOT / "weights" / "dqn-depth-stack.pt"

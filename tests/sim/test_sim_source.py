@@ -14,7 +14,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))  # the 
 from policy_models import write_policy  # noqa: E402
 
 from ldvrl_bench.agents.episodes import ObservationPolicy, run_episode  # noqa: E402
-from ldvrl_bench.agents.training import eval_env_seed  # noqa: E402
 from ldvrl_bench.sim import EnvConfig, TrackingEnv  # noqa: E402
 from ldvrl_bench.sim.source import SimSource, make_sim_source  # noqa: E402
 from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand  # noqa: E402
@@ -24,6 +23,7 @@ from ldvrl_runtime.frames import FrameSpec  # noqa: E402
 from ldvrl_runtime.io import EpisodeEnd, EpisodeStart, Frame, NullSink, source_factory  # noqa: E402
 from ldvrl_runtime.pipeline import Tracker, serve  # noqa: E402
 from ldvrl_runtime.policy import OnnxPolicy  # noqa: E402
+from ldvrl_runtime.seeds import eval_env_seed  # noqa: E402
 
 
 class ActionLog(NullSink):
