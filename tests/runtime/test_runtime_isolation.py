@@ -17,7 +17,7 @@ from ldvrl_bench.yolo.files import export_onnx_file, init_weights_file
 
 BLOCKED = ("torch", "pybullet", "pybullet_data", "gymnasium", "ldvrl_bench")
 
-CHILD = textwrap.dedent("""
+BLOCKER = textwrap.dedent("""
     import importlib.abc, json, sys
 
     BLOCKED = {blocked!r}
@@ -31,6 +31,9 @@ CHILD = textwrap.dedent("""
             return None
 
     sys.meta_path.insert(0, Block())
+""")
+
+CHILD = BLOCKER + textwrap.dedent("""
     import numpy as np
     from ldvrl_runtime.detectors import DarknetYoloDetector, OnnxYoloDetector, SegMaskDetector
     from ldvrl_runtime.timing import time_callable
@@ -71,8 +74,7 @@ def test_runtime_detectors_run_without_torch_pybullet_gymnasium_or_the_toolkit(t
 
 def test_the_blocker_really_blocks():
     """The child's finder must make a blocked import fail (else the test above proves nothing)."""
-    code = CHILD.split("sys.meta_path.insert(0, Block())")[0].format(blocked=BLOCKED) + textwrap.dedent("""
-        sys.meta_path.insert(0, Block())
+    code = BLOCKER.format(blocked=BLOCKED) + textwrap.dedent("""
         try:
             import torch  # noqa: F401
         except ImportError as exc:
@@ -83,20 +85,7 @@ def test_the_blocker_really_blocks():
     assert "blocked: torch is blocked" in res.stdout
 
 
-RUN_CHILD = textwrap.dedent("""
-    import importlib.abc, json, sys
-
-    BLOCKED = {blocked!r}
-    attempts = []
-
-    class Block(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name.split(".")[0] in BLOCKED:
-                attempts.append(name)
-                raise ImportError(f"{{name}} is blocked: the runtime must not need it")
-            return None
-
-    sys.meta_path.insert(0, Block())
+RUN_CHILD = BLOCKER + textwrap.dedent("""
     sys.argv = ["ldvrl-run", "--model", {model!r}, "--source", {rec!r}, "--json", "--no-progress"]
     from ldvrl_runtime.cli import main
     try:
