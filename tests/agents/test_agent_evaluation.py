@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ldvrl_bench.agents.dqn import DQNConfig
-from ldvrl_bench.agents.evaluation import bootstrap_ci, evaluate, summarize
+from ldvrl_bench.agents.evaluation import evaluate, summarize
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.plotting import band, moving_average, plot_runs, t95
 from ldvrl_bench.agents.training import RunConfig, train
@@ -13,36 +13,36 @@ from ldvrl_bench.agents.training import RunConfig, train
 TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 20, "success_steps": 15}
 
 
-def test_bootstrap_ci_covers_the_mean_and_shrinks_with_data():
-    rng = np.random.default_rng(0)
-    small = rng.normal(5.0, 1.0, 20)
-    big = rng.normal(5.0, 1.0, 2000)
-    lo, hi = bootstrap_ci(small)
-    assert lo < small.mean() < hi
-    lo2, hi2 = bootstrap_ci(big)
-    assert (hi2 - lo2) < (hi - lo) / 5
-    assert bootstrap_ci(small, seed=1) == bootstrap_ci(small, seed=1)
-    assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
-    # a 95% interval of a Bernoulli(0.5) sample of 100 is about +-0.1
-    coin = (rng.random(100) < 0.5).astype(float)
-    lo3, hi3 = bootstrap_ci(coin)
-    assert 0.15 < hi3 - lo3 < 0.25
-    with pytest.raises(ValueError, match="at least one"):
-        bootstrap_ci([])
-
-
 def test_summarize_reports_every_metric_with_a_ci():
     recs = [{"length": 10, "return": 1.0, "success": True, "collision": False, "lost": False, "outcome": "success"},
             {"length": 4, "return": -1.0, "success": False, "collision": True, "lost": False, "outcome": "collision"},
             {"length": 6, "return": -0.5, "success": False, "collision": False, "lost": True, "outcome": "lost"}]
-    s = summarize(recs, n_boot=500)
+    s = summarize(recs, n_boot=20_000)
     assert s["success_rate"] == pytest.approx(1 / 3) and s["mean_length"] == pytest.approx(20 / 3)
     assert s["mean_return"] == pytest.approx(-0.5 / 3) and s["collision_rate"] == pytest.approx(1 / 3)
     assert s["lost_rate"] == pytest.approx(1 / 3)
-    for m in ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate"):
-        lo, hi = s[f"{m}_ci95"]
-        assert lo <= s[m] <= hi
+    # 3 episodes resampled: 27 equally likely triples; all-failures has probability 8/27 = 0.30 > 0.025 and
+    # all-successes 1/27 = 0.037 > 0.025, so the 95% interval spans the whole [0, 1]; lengths: all-4 and all-10
+    # triples (1/27 each) are the extremes.
+    assert s["success_rate_ci95"] == [0.0, 1.0]
+    assert s["mean_length_ci95"] == [4.0, 10.0]
     assert s["outcomes"] == {"success": 1, "collision": 1, "lost": 1}
+
+
+def test_summarize_reports_95_percent_intervals():
+    """400 episodes, half successes of length 50, half losses of length 10: each interval's width follows from
+    the standard error by hand (a 90% interval labelled ci95 is 16% narrower and fails)."""
+    win = {"length": 50, "return": 5.0, "success": True, "collision": False, "lost": False, "outcome": "success"}
+    loss = {"length": 10, "return": -1.0, "success": False, "collision": False, "lost": True, "outcome": "lost"}
+    s = summarize([win, loss] * 200)
+    # success: SE = sqrt(0.25 / 400) = 0.025 -> width 2 * 1.96 * 0.025 = 0.098 (90%: 0.082)
+    lo, hi = s["success_rate_ci95"]
+    assert 0.092 <= hi - lo <= 0.104
+    # length = 10 + 40 * success: SE = 40 * 0.025 = 1.0 -> width 3.92 (90%: 3.29)
+    lo, hi = s["mean_length_ci95"]
+    assert s["mean_length"] == 30.0 and 3.68 <= hi - lo <= 4.16
+    assert s["collision_rate_ci95"] == [0.0, 0.0]
+    assert s["outcomes"] == {"success": 200, "lost": 200}
 
 
 def test_baselines_through_the_same_evaluation():
