@@ -6,22 +6,10 @@ from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig, dqn_targets, linear_epsi
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.frames import FrameSpec
+from table_networks import TableQ, hand_batch
 
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
 SMALL = NetworkConfig(fc_dims=(32, 16))
-
-
-def test_targets_against_a_hand_computed_batch():
-    r = torch.tensor([1.0, -1.0, 0.5])
-    done = torch.tensor([0.0, 1.0, 0.0])
-    q_next_target = torch.tensor([[0.0, 2.0, 1.0], [5.0, 5.0, 5.0], [-1.0, -3.0, -2.0]])
-    y = dqn_targets(r, done, q_next_target, gamma=0.9)
-    # y = r + 0.9 * max_a Q'(s', a) unless done
-    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 2.0, -1.0, 0.5 + 0.9 * -1.0]))
-    # Double DQN: a* from the online net (argmax 2, 0, 1), value from the target net
-    q_next_online = torch.tensor([[0.0, 1.0, 3.0], [9.0, 0.0, 0.0], [0.0, 4.0, 1.0]])
-    y2 = dqn_targets(r, done, q_next_target, gamma=0.9, next_q_online=q_next_online)
-    torch.testing.assert_close(y2, torch.tensor([1.0 + 0.9 * 1.0, -1.0, 0.5 + 0.9 * -3.0]))
 
 
 def _replay(n: int = 40, seed: int = 0) -> ReplayBuffer:
@@ -44,14 +32,65 @@ def test_update_minimises_the_algorithm_1_loss():
     batch = _replay().sample(32, np.random.default_rng(1))
     losses = [agent.update(batch)["loss"] for _ in range(60)]
     assert losses[-1] < 0.2 * losses[0]
-    # the reported loss is mean (Q(s,a) - y)^2 with y from the (fixed) target network
-    with torch.no_grad():
-        t = torch.from_numpy
-        y = dqn_targets(t(batch.rewards), t(batch.terminated),
-                        agent.target_q(t(batch.next_frames), t(batch.next_bbox)), agent.config.gamma)
-        q = agent.q(t(batch.frames), t(batch.bbox)).gather(1, t(batch.actions)[:, None]).squeeze(1)
-    loss_now = agent.update(batch)["loss"]
-    assert loss_now == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-4)
+
+
+# A batch of 3 transitions whose Q-values are known (tests/agents/table_networks.py): states 0-2, s' = 3-5.
+#   Q(s)   : s0 [0.5, 1, 0] (a=1 -> 1.0), s1 [2, 0, 0] (a=0 -> 2.0), s2 [0, 0, -1] (a=2 -> -1.0)
+#   Q(s')  : s3 [0, 5, 1] (argmax 1), s4 [9, 0, 0] (argmax 0), s5 [0, 0, 4] (argmax 2)
+#   Q'(s') : s3 [3, 1, 2] (max 3),    s4 [5, 6, 7] (terminal),  s5 [-1, 2, -3] (max 2)
+#   r = [1, -1, 0.5], done = [0, 1, 0], gamma = 0.9
+ONLINE = [[0.5, 1, 0], [2, 0, 0], [0, 0, -1], [0, 5, 1], [9, 0, 0], [0, 0, 4]]
+TARGET = [[0, 0, 0], [0, 0, 0], [0, 0, 0], [3, 1, 2], [5, 6, 7], [-1, 2, -3]]
+Q_SA = [1.0, 2.0, -1.0]
+# plain:  y = [1 + 0.9 * 3, -1, 0.5 + 0.9 * 2]             = [3.7, -1, 2.3]
+# double: y = [1 + 0.9 * Q'(s3, 1), -1, 0.5 + 0.9 * Q'(s5, 2)] = [1.9, -1, -2.2]
+Y = {False: [3.7, -1.0, 2.3], True: [1.9, -1.0, -2.2]}
+# mse:   plain ((1-3.7)^2 + 3^2 + (-1-2.3)^2) / 3 = (7.29 + 9 + 10.89) / 3 = 9.06
+#        double ((1-1.9)^2 + 9 + (-1+2.2)^2) / 3 = (0.81 + 9 + 1.44) / 3 = 3.75
+# huber (beta 1: |d| - 0.5 above 1, d^2 / 2 below): plain (2.2 + 2.5 + 2.8) / 3 = 2.5
+#        double (0.405 + 2.5 + 0.7) / 3 = 1.201667
+LOSS = {("mse", False): 9.06, ("mse", True): 3.75, ("huber", False): 2.5, ("huber", True): 3.605 / 3}
+
+
+def _table_agent(**cfg) -> DQNAgent:
+    agent = DQNAgent(DQNConfig(network=SMALL, gamma=0.9, **cfg), SPEC, n_actions=3)
+    agent.q, agent.target_q = TableQ(ONLINE), TableQ(TARGET)
+    agent.target_q.requires_grad_(False)
+    agent.optimizer = torch.optim.SGD(agent.q.parameters(), lr=1.0)
+    return agent
+
+
+def _table_batch():
+    return hand_batch([0, 1, 2], np.array([1, 0, 2], np.int64), [1.0, -1.0, 0.5], [0.0, 1.0, 0.0], [3, 4, 5])
+
+
+@pytest.mark.parametrize("loss", ["mse", "huber"])
+@pytest.mark.parametrize("double_dqn", [False, True])
+def test_update_against_hand_computed_targets(double_dqn, loss):
+    """Through the agent's own update: Double DQN picks a* with the online net and values it with the target net
+    (picking a* with the target net is plain DQN: loss 9.06 instead of 3.75)."""
+    agent = _table_agent(double_dqn=double_dqn, loss=loss)
+    out = agent.update(_table_batch())
+    assert out["loss"] == pytest.approx(LOSS[(loss, double_dqn)], rel=1e-6)
+    assert out["q_mean"] == pytest.approx(2.0 / 3.0, rel=1e-6)
+    # one SGD step (lr 1) on the mse loss moves each Q(s, a) by -2 (Q(s, a) - y) / 3 towards its target
+    table = agent.q.table.detach().numpy()
+    if loss == "mse":
+        want = [q - 2.0 * (q - y) / 3.0 for q, y in zip(Q_SA, Y[double_dqn], strict=True)]
+        np.testing.assert_allclose(table[[0, 1, 2], [1, 0, 2]], want, rtol=1e-6)
+    untouched = np.array(ONLINE, np.float32)
+    untouched[[0, 1, 2], [1, 0, 2]] = table[[0, 1, 2], [1, 0, 2]]
+    np.testing.assert_array_equal(table, untouched)  # only the taken actions' values move; s' rows are fixed
+    np.testing.assert_array_equal(agent.target_q.table.detach().numpy(), np.array(TARGET, np.float32))
+
+
+def test_dqn_targets_function_against_a_hand_computed_batch():
+    r = torch.tensor([1.0, -1.0, 0.5])
+    done = torch.tensor([0.0, 1.0, 0.0])
+    y = dqn_targets(r, done, torch.tensor(TARGET[3:]), 0.9)
+    torch.testing.assert_close(y, torch.tensor(Y[False]))
+    y2 = dqn_targets(r, done, torch.tensor(TARGET[3:]), 0.9, next_q_online=torch.tensor(ONLINE[3:]))
+    torch.testing.assert_close(y2, torch.tensor(Y[True]))
 
 
 def test_target_network_is_copied_every_m_steps():
