@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import ldvrl_bench
 from ldvrl_bench.sim import TrackingEnv
 from ldvrl_runtime import NO_BOX, Action
+from ldvrl_runtime.frames import FrameSpec
 
 # a quick world for unit tests: few obstacles, ideal velocity response so that motion is exact
 QUICK = dict(n_obstacles=4, velocity_time_constant_s=0.0, yaw_time_constant_s=0.0, random_start=False)
@@ -67,7 +68,51 @@ def test_observation_modes(mode, keys):
         e.close()
 
 
-def test_same_seed_same_episode():
+# Episodes described by hashes, run in fresh interpreters: determinism must hold across processes, not only
+# within one (where a module-level RNG or a cached world could hide a dependence on what ran before).
+EPISODES_SCRIPT = """
+import hashlib, json, sys
+from ldvrl_bench.sim import TrackingEnv
+e = TrackingEnv(n_obstacles=12, world_seed=None, speed_jitter=0.2, mirror_path="random")
+def digest(o):
+    return hashlib.sha256(o["depth_frames"].tobytes() + o["bounding_box"].tobytes()).hexdigest()
+runs = {}
+for seed in sys.argv[1:]:
+    obs, info = e.reset(seed=int(seed))
+    out = {"obs": [digest(obs)], "rewards": [], "pos": [info["uav_position"].tolist()]}
+    for a in [6, 2, 0, 7, 3, 4, 6, 1, 5, 6]:
+        obs, r, term, trunc, info = e.step(a)
+        out["obs"].append(digest(obs)); out["rewards"].append(r); out["pos"].append(info["uav_position"].tolist())
+        if term or trunc:
+            break
+    runs[seed] = out
+e.close()
+print(json.dumps(runs))
+"""
+
+
+def _episodes_in_a_fresh_process(*seeds):
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", EPISODES_SCRIPT, *map(str, seeds)], capture_output=True, text=True,
+                          timeout=120, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_same_seed_same_episode_across_two_processes():
+    """Two fresh interpreters give bit-identical observations, rewards and poses for each seed, with a world
+    drawn per reset, speed jitter and a random mirror (every draw of the env's RNG in play); the second
+    process runs the seeds in the other order, so an episode does not depend on the one before it."""
+    a = _episodes_in_a_fresh_process(5, 6)
+    b = _episodes_in_a_fresh_process(6, 5)
+    assert a == b
+    assert len(a["5"]["obs"]) >= 4 and len(set(a["5"]["obs"])) == len(a["5"]["obs"])  # frames change every step
+    assert a["5"]["obs"][0] != a["6"]["obs"][0]  # and the seed matters
+
+
+def test_same_seed_same_episode_in_one_process():
     def run(seed):
         e = TrackingEnv(**QUICK)
         obs, _ = e.reset(seed=seed)
@@ -82,7 +127,6 @@ def test_same_seed_same_episode():
     f1, r1 = run(5)
     f2, r2 = run(5)
     assert np.array_equal(f1, f2) and r1 == r2
-    assert np.all(np.isfinite(f1))
 
 
 def test_random_start_depends_on_seed():
@@ -129,13 +173,35 @@ def test_each_action_moves_the_uav_the_right_way(env, action, expect):
     assert (fwd, right, up, dyaw) == pytest.approx(want, abs=1e-6)
 
 
+@pytest.mark.parametrize(("action", "world_step"), [
+    # after one TurnRight the heading is yaw = -22.5 deg (clockwise from above): cos = 0.9238795, sin = -0.3826834
+    (Action.MOVE_FORWARD, (0.9238795, -0.3826834, 0.0)),  # 1 m along (cos, sin)
+    (Action.MOVE_RIGHT, (-0.3826834, -0.9238795, 0.0)),  # 1 m along right = (sin, -cos)
+    (Action.MOVE_LEFT, (0.3826834, 0.9238795, 0.0)),  # 1 m along (-sin, cos)
+    (Action.MOVE_UP, (0.0, 0.0, 0.5)),  # 1 m/s for 0.5 s, whatever the heading
+    (Action.MOVE_DOWN, (0.0, 0.0, -0.5)),
+    (Action.HOVER, (0.0, 0.0, 0.0)),
+])
+def test_moves_are_in_the_body_frame_not_the_world_frame(env, action, world_step):
+    """The reset heading is yaw 0, where body and world axes coincide: turn first, so that a command applied
+    in world axes (or a sign slip in the rotation) moves the UAV somewhere else."""
+    env.reset(seed=0)
+    _, _, _, _, turned = env.step(int(Action.TURN_RIGHT))
+    assert turned["uav_yaw"] == pytest.approx(-math.pi / 8)
+    _, _, _, _, moved = env.step(int(action))
+    assert moved["uav_position"] - turned["uav_position"] == pytest.approx(world_step, abs=1e-6)
+    assert moved["uav_yaw"] == pytest.approx(-math.pi / 8)  # a move does not turn
+
+
 def test_velocity_lag_slows_the_response():
     e = TrackingEnv(n_obstacles=0, random_start=False, velocity_time_constant_s=0.7)
     try:
         _, info0 = e.reset(seed=0)
         _, _, _, _, info = e.step(int(Action.MOVE_UP))
         climbed = info["uav_position"][2] - info0["uav_position"][2]
-        assert 0.05 < climbed < 0.5 * e.config.speeds.vertical_mps * e.config.action_duration_s
+        # 5 substeps of 0.1 s; each closes a = 1 - exp(-0.1 / 0.7) = 0.1331221 of the gap to 1 m/s:
+        # v = 0.133122, 0.248523, 0.348561, 0.435282, 0.510458 m/s; climbed = 0.1 * sum = 0.1675946 m
+        assert climbed == pytest.approx(0.1675946, abs=1e-6)
     finally:
         e.close()
 
@@ -153,37 +219,116 @@ def test_numpy_integer_actions_are_accepted(env):
     env.step(np.array(6))
 
 
-def test_flying_into_the_ground_is_a_collision(env):
-    env.reset(seed=0)
-    for _ in range(20):
-        _, r, term, trunc, info = env.step(int(Action.MOVE_DOWN))
-        if term:
+def _play(env, actions):
+    """Step ``actions``; (reward, terminated, truncated, info, obs) of each step, stopping at the episode's end."""
+    steps = []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(int(a))
+        steps.append((r, term, trunc, info, obs))
+        if term or trunc:
             break
-    assert term and not trunc
-    assert info["outcome"] == "collision" and r == -1.0 and not info["is_success"]
+    return steps
 
 
-def test_turning_away_loses_the_target(env):
+# The episode-end rules fire on exactly one step, worked out by hand in the QUICK world (ideal response,
+# target on the 50 m first leg heading +x, the UAV 8 m behind it at 2 m altitude, yaw 0).
+def test_flying_into_the_ground_is_a_collision_on_step_4(env):
     env.reset(seed=0)
-    for _ in range(20):
-        obs, r, term, trunc, info = env.step(int(Action.TURN_LEFT))
-        if term:
-            break
-    assert term and info["outcome"] == "lost"
-    assert np.array_equal(obs["bounding_box"], NO_BOX) and r == -1.0
+    steps = _play(env, [Action.MOVE_DOWN] * 20)
+    # 1 m/s down in 0.1 s substeps from z = 2: the 0.35 m sphere touches the ground (z = 0) at substep 17
+    # (z = 2 - 1.7 = 0.3; at substep 16, z = 0.4 is 5 cm clear): substeps 16-20 are step 4
+    assert len(steps) == 4
+    assert [s[1] for s in steps] == [False, False, False, True] and not any(s[2] for s in steps)
+    r, _, _, info, _ = steps[-1]
+    assert (r, info["outcome"], info["reward_case"], info["is_success"]) == (-1.0, "collision", "collision", False)
+    assert info["uav_position"][2] == pytest.approx(0.3)  # it stays where it hit
+    assert [s[3]["uav_position"][2] for s in steps[:3]] == pytest.approx([1.5, 1.0, 0.5])
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(7)
 
 
-def test_following_the_target_succeeds_after_success_steps():
+def test_leaving_the_area_is_out_of_bounds_on_step_16():
+    e = TrackingEnv(lost_after_steps=50, success_steps=100, **QUICK)
+    try:
+        _, info0 = e.reset(seed=0)
+        assert info0["uav_position"][1] == pytest.approx(34.89949494)  # the path's first vertex
+        steps = _play(e, [Action.MOVE_LEFT] * 30)
+        # left of heading +x is +y; 2 m/s = 0.2 m per substep; y > 50 (the 100 m area's edge) first at
+        # substep 76 (34.899 + 15.2 = 50.099): steps 1-15 are substeps 1-75, substep 76 is step 16's first
+        assert len(steps) == 16 and [s[1] for s in steps].count(True) == 1
+        r, _, _, info, _ = steps[-1]
+        assert (r, info["outcome"], info["reward_case"]) == (-1.0, "out_of_bounds", "collision")
+        assert info["uav_position"][1] == pytest.approx(50.09949494)
+    finally:
+        e.close()
+
+
+def test_turning_away_loses_the_target_on_the_first_step_it_is_out_of_view(env):
+    env.reset(seed=0)
+    steps = _play(env, [Action.TURN_LEFT] * 20)
+    # 45 deg/s for 0.5 s = 22.5 deg a step: at 45 deg (step 2) the car, 8.75 m ahead, is at the frame's edge
+    # (half the 90 deg FOV); at 67.5 deg (step 3) it is out of view, and with lost_after_steps=1 that step
+    # ends the episode, not the next one
+    assert [s[3]["target_visible"] for s in steps] == [True, True, False]
+    assert [s[1] for s in steps] == [False, False, True]
+    assert [s[3]["uav_yaw"] for s in steps] == pytest.approx([math.pi / 8, math.pi / 4, 3 * math.pi / 8])
+    r, _, _, info, _ = steps[-1]
+    assert (r, info["outcome"], info["reward_case"], info["visible_streak"]) == (-1.0, "lost", "lost", 0)
+    assert steps[-1][4]["bounding_box"].tolist() == NO_BOX.tolist() == [-1.0] * 4
+
+
+def test_lost_after_steps_counts_consecutive_unseen_steps():
+    e = TrackingEnv(lost_after_steps=3, success_steps=20, **QUICK)
+    try:
+        obs, _ = e.reset(seed=0)
+        # out of view from step 3 (see above): unseen on steps 3, 4, 5 -> lost on step 5 exactly
+        steps = _play(e, [Action.TURN_LEFT] * 20)
+        assert [s[3]["target_visible"] for s in steps] == [True, True, False, False, False]
+        assert [s[1] for s in steps] == [False] * 4 + [True]
+        assert [s[3]["reward_case"] for s in steps[2:]] == ["not_visible", "not_visible", "lost"]
+        assert [s[0] for s in steps[2:]] == [-0.9, -0.9, -1.0]
+        # seen again in between: the count starts over. L L L (unseen 1) R (seen at 45 deg) L L R: unseen on
+        # steps 5, 6, 7 (67.5, 90, 67.5 deg) -> lost on step 7, not on step 6 (3 unseen steps in all)
+        e.reset(seed=0)
+        steps = _play(e, [3, 3, 3, 2, 3, 3, 2, 2, 2])
+        assert [s[3]["target_visible"] for s in steps] == [True, True, False, True, False, False, False]
+        assert [s[1] for s in steps] == [False] * 6 + [True] and steps[-1][3]["outcome"] == "lost"
+        assert [s[3]["visible_streak"] for s in steps] == [1, 2, 0, 1, 0, 0, 0]
+    finally:
+        e.close()
+
+
+def test_success_needs_consecutive_visible_steps():
+    e = TrackingEnv(lost_after_steps=3, success_steps=3, **QUICK)
+    try:
+        e.reset(seed=0)
+        # L L L R R R: seen on steps 1, 2, (not 3), 4, 5, 6: the third visible step (4) is not a success,
+        # the third consecutive one (6) is
+        steps = _play(e, [3, 3, 3, 2, 2, 2, 2])
+        assert [s[3]["visible_streak"] for s in steps] == [1, 2, 0, 1, 2, 3]
+        assert [s[1] for s in steps] == [False] * 5 + [True]
+        r, _, trunc, info, _ = steps[-1]
+        assert info["outcome"] == "success" and info["is_success"] and not trunc
+        # the success step keeps its own reward (the car, 6 s on, is now small: too far), not a terminal -1
+        assert info["reward_case"] == "too_far" and -0.9 <= r < -0.5
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize("max_steps", [100, 6])
+def test_following_the_target_succeeds_after_success_steps(max_steps):
+    """Success on exactly the 6th visible step; when that is also the last step, success (terminated) wins
+    over the time limit (truncated)."""
     from ldvrl_bench.agents.baselines import ServoPolicy
 
-    e = TrackingEnv(success_steps=6, **QUICK)
+    e = TrackingEnv(success_steps=6, max_steps=max_steps, **QUICK)
     pol = ServoPolicy()
     try:
         obs, _ = e.reset(seed=0)
         for step in range(1, 7):
             obs, r, term, trunc, info = e.step(pol(obs))
-            assert term == (step == 6)
-        assert info["is_success"] and info["outcome"] == "success" and info["visible_streak"] == 6
+            assert (term, trunc, info["visible_streak"]) == (step == 6, False, step)
+        assert info["is_success"] and info["outcome"] == "success" and r > -1.0
     finally:
         e.close()
 
@@ -192,10 +337,11 @@ def test_truncated_at_max_steps():
     e = TrackingEnv(max_steps=8, success_steps=8, lost_after_steps=50, **QUICK)
     try:
         e.reset(seed=0)
-        for _ in range(1, 9):
+        for step in range(1, 9):
             _, r, term, trunc, info = e.step(int(Action.TURN_LEFT))
-            assert not term
-        assert trunc and info["outcome"] == "truncated"
+            assert (term, trunc, info["step"]) == (False, step == 8, step)
+            assert info["outcome"] == ("truncated" if step == 8 else "running")
+        assert r == -0.9 and info["reward_case"] == "not_visible"  # the truncated step keeps its reward
         with pytest.raises(RuntimeError, match="reset"):
             e.step(7)
     finally:
@@ -207,12 +353,19 @@ def test_rewards_are_bounded_over_random_play():
     rng = np.random.default_rng(0)
     try:
         e.reset(seed=3)
+        ends = set()
         for _ in range(150):
-            obs, r, term, trunc, _ = e.step(int(rng.integers(8)))
-            assert -1.0 <= r <= 1.0
+            obs, r, term, trunc, info = e.step(int(rng.integers(8)))
             assert np.all(np.isfinite(obs["depth_frames"]))
+            if info["outcome"] in ("collision", "out_of_bounds", "lost"):
+                assert term and r == -1.0 and info["reward_case"] in ("collision", "lost")
+            else:  # every other step, the terminal success and the truncated one included, is in [-0.9, 1]
+                assert -0.9 <= r <= 1.0 and info["reward_case"] not in ("collision", "lost")
+                assert (info["reward_case"] == "not_visible") == (not info["target_visible"])
             if term or trunc:
+                ends.add(info["outcome"])
                 e.reset()
+        assert "lost" in ends  # random play loses the target within 150 steps: the terminal branch ran
     finally:
         e.close()
 
@@ -240,10 +393,21 @@ def test_new_world_per_episode_when_world_seed_is_none():
         e.close()
 
 
-def test_env_config_frame_spec_matches_observations(env):
-    obs, _ = env.reset(seed=0)
-    spec = env.frame_spec
-    assert obs["depth_frames"].max() <= spec.max_depth_m
+def test_non_default_frame_size_and_depth_range_reach_the_observation_and_the_frame_spec():
+    e = TrackingEnv(max_depth_m=10.0, frame_width=64, frame_height=36, n_frames=3, **QUICK)
+    try:
+        obs, info = e.reset(seed=0)
+        assert e.frame_spec == FrameSpec(width=64, height=36, n_frames=3, max_depth_m=10.0, input_kind="depth")
+        d = obs["depth_frames"]
+        assert d.shape == (3, 36, 64) and e.observation_space.contains(obs)
+        # level camera, 2 m up: the upper half of the frame is sky, which reads exactly max_depth_m (10, not 20)
+        assert d.max() == np.float32(10.0) and np.all(d[:, :18] == np.float32(10.0))
+        # the car 8.75 m ahead (within 10 m) is seen, and boxed in the 64 x 36 frame
+        x1, y1, x2, y2 = obs["bounding_box"]
+        assert info["target_visible"] and 0 <= x1 < 32 < x2 <= 64 and 18 <= y2 <= 36
+        assert d[-1, int(y1):int(y2), int(x1):int(x2)].min() < 10.0
+    finally:
+        e.close()
 
 
 def test_starting_state_is_8_m_behind_2_m_up_facing_the_target(env):
