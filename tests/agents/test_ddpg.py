@@ -1,5 +1,3 @@
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -9,6 +7,7 @@ from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig, ddpg_targets
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.frames import FrameSpec
+from table_networks import QuadraticCritic, TableActor, hand_batch
 
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
 SMALL = NetworkConfig(fc_dims=(32, 16), head_hidden=(16,))
@@ -34,13 +33,19 @@ def test_targets_against_a_hand_computed_batch():
     torch.testing.assert_close(y, torch.tensor([2.0, 0.5]))
 
 
-@pytest.mark.parametrize("tau", [0.01, 0.99])
-def test_soft_update_follows_eq_7(tau):
-    a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
-    before = copy.deepcopy(b)
-    soft_update(b, a, tau)
-    for pa, pb, p0 in zip(a.parameters(), b.parameters(), before.parameters(), strict=True):
-        torch.testing.assert_close(pb, tau * pa + (1 - tau) * p0)
+@pytest.mark.parametrize("tau, want", [(0.01, [0.99 * 2 + 0.01 * 10, 0.99 * -4 + 0.01 * 6]),  # = [2.08, -3.9]
+                                       (0.99, [0.01 * 2 + 0.99 * 10, 0.01 * -4 + 0.99 * 6])])  # = [9.92, 5.9]
+def test_soft_update_follows_eq_7(tau, want):
+    online, target = torch.nn.Linear(1, 2), torch.nn.Linear(1, 2)
+    with torch.no_grad():
+        online.weight[:] = torch.tensor([[10.0], [6.0]])
+        online.bias[:] = torch.tensor([1.0, 1.0])
+        target.weight[:] = torch.tensor([[2.0], [-4.0]])
+        target.bias[:] = torch.tensor([0.0, 0.0])
+    soft_update(target, online, tau)
+    torch.testing.assert_close(target.weight[:, 0], torch.tensor(want))
+    torch.testing.assert_close(target.bias, torch.tensor([tau, tau]))
+    torch.testing.assert_close(online.weight[:, 0], torch.tensor([10.0, 6.0]))  # the online net is not touched
 
 
 def test_action_is_argmax_of_clipped_noisy_scores():
@@ -70,18 +75,68 @@ def test_update_trains_critic_and_actor_and_moves_targets_softly():
     assert last["loss"] < first["loss"]
     assert any(not torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor0, strict=True))
     assert any(not torch.equal(p, q) for p, q in zip(agent.target_critic.parameters(), target0, strict=True))
-    # the actor's step raises Q(s, mu(s)) on the batch
-    t = torch.from_numpy
-    with torch.no_grad():
-        q_before = agent.critic(t(batch.frames), t(batch.bbox), agent.actor(t(batch.frames), t(batch.bbox))).mean()
-    for _ in range(5):
-        agent.actor_optimizer.zero_grad()
-        (-agent.critic(t(batch.frames), t(batch.bbox), agent.actor(t(batch.frames), t(batch.bbox))).mean()).backward()
-        agent.actor_optimizer.step()
-    with torch.no_grad():
-        q_after = agent.critic(t(batch.frames), t(batch.bbox), agent.actor(t(batch.frames), t(batch.bbox))).mean()
-    assert q_after > q_before
     assert all(p.requires_grad for p in agent.critic.parameters())
+
+
+# One DDPG update on a batch of 2 with closed-form networks (tests/agents/table_networks.py), 2 action scores:
+#   s = [0, 1], stored a = [[0.5, -0.5], [1, 0]], r = [1, -2], done = [0, 1], gamma = 0.8, tau = 0.25
+#   critic Q(s, a) = b - |a - m[s]|^2 with b = 0, m[0] = [1, -1], m[1] = [0, 0]  (its top is at m[s])
+#     Q(s0, a0) = -(0.25 + 0.25) = -0.5, Q(s1, a1) = -1
+#   target actor mu'(s2) = [0.2, 0.4]; target critic Q'(s, a) = 0.5 + w[s] . a with w[2] = [1, 2]
+#     Q'(s2, mu'(s2)) = 0.5 + 0.2 + 0.8 = 1.5
+#   y = [1 + 0.8 * 1.5, -2] = [2.2, -2]; critic loss ((-0.5 - 2.2)^2 + (-1 + 2)^2) / 2 = (7.29 + 1) / 2 = 4.145
+#   critic SGD step (lr 0.5) on b only: dL/db = mean(2 (Q - y)) = (-5.4 + 2) / 2 = -1.7 -> b = 0.85
+#   actor mu(s0) = [0, 0], mu(s1) = [0.5, 0.5]; actor loss -mean Q(s, mu(s)) with the updated critic:
+#     -((0.85 - 2) + (0.85 - 0.5)) / 2 = 0.4
+#   actor SGD step (lr 0.1): d loss / d mu(s) = -(1/2) dQ/da = (mu - m) -> mu(s0) = [0.1, -0.1], mu(s1) = [0.45, 0.45]
+#     (a sign-flipped actor loss steps away from Q's top: [-0.1, 0.1])
+#   soft updates theta' <- 0.25 theta + 0.75 theta': target actor row 0 [0.025, -0.025], row 2 [0.15, 0.3];
+#     target critic b' = 0.25 * 0.85 + 0.75 * 0.5 = 0.5875, k' = 0.25 * 1 + 0.75 * 0 = 0.25
+ZERO4 = [[0.0, 0.0]] * 4
+
+
+def _closed_form_agent() -> DDPGAgent:
+    agent = DDPGAgent(DDPGConfig(network=SMALL, gamma=0.8, tau=0.25), SPEC, n_actions=2)
+    agent.actor = TableActor([[0, 0], [0.5, 0.5], [0, 0], [0, 0]])
+    agent.target_actor = TableActor([[0, 0], [0, 0], [0.2, 0.4], [1, 1]]).requires_grad_(False)
+    agent.critic = QuadraticCritic(w=ZERO4, m=[[1, -1], [0, 0], [0, 0], [0, 0]], k=1.0, b=0.0)
+    agent.target_critic = QuadraticCritic(w=[[0, 0], [0, 0], [1, 2], [3, 3]], m=ZERO4, k=0.0,
+                                          b=0.5).requires_grad_(False)
+    agent.critic_optimizer = torch.optim.SGD([agent.critic.b], lr=0.5)
+    agent.actor_optimizer = torch.optim.SGD(agent.actor.parameters(), lr=0.1)
+    return agent
+
+
+def test_update_against_a_closed_form_critic_and_actor():
+    agent = _closed_form_agent()
+    batch = hand_batch([0, 1], np.array([[0.5, -0.5], [1.0, 0.0]], np.float32), [1.0, -2.0], [0.0, 1.0], [2, 3])
+    out = agent.update(batch)
+    assert out["loss"] == pytest.approx(4.145, rel=1e-6)
+    assert out["q_mean"] == pytest.approx(-0.75, rel=1e-6)
+    assert float(agent.critic.b.detach()) == pytest.approx(0.85, rel=1e-6)
+    assert out["actor_loss"] == pytest.approx(0.4, rel=1e-5)
+    # the actor step climbs Q: each score moves towards the critic's top m[s]
+    np.testing.assert_allclose(agent.actor.scores.detach().numpy(), [[0.1, -0.1], [0.45, 0.45], [0, 0], [0, 0]],
+                               rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(agent.target_actor.scores.detach().numpy(),
+                               [[0.025, -0.025], [0.1125, 0.1125], [0.15, 0.3], [0.75, 0.75]], rtol=1e-6, atol=1e-7)
+    assert float(agent.target_critic.b.detach()) == pytest.approx(0.5875, rel=1e-6)
+    assert float(agent.target_critic.k.detach()) == pytest.approx(0.25, rel=1e-6)
+    np.testing.assert_allclose(agent.target_critic.w.detach().numpy(), [[0, 0], [0, 0], [0.75, 1.5], [2.25, 2.25]],
+                               rtol=1e-6)
+    # the critic's other weights got no optimiser step (only b is in its SGD) and grads are back on
+    np.testing.assert_array_equal(agent.critic.m.detach().numpy(), [[1, -1], [0, 0], [0, 0], [0, 0]])
+    assert all(p.requires_grad for p in agent.critic.parameters())
+
+
+def test_repeated_actor_steps_reach_the_critics_maximum():
+    """Ten more updates on the same batch: mu(s0) goes on towards m[0] = [1, -1] (gradient ascent on Q)."""
+    agent = _closed_form_agent()
+    batch = hand_batch([0, 1], np.array([[0.5, -0.5], [1.0, 0.0]], np.float32), [1.0, -2.0], [0.0, 1.0], [2, 3])
+    for _ in range(10):
+        agent.update(batch)
+    # each step shrinks mu - m by (1 - 0.1): after 10, |mu(s0) - m[0]| = 0.9^10 = 0.3487 per score
+    np.testing.assert_allclose(agent.actor.scores.detach().numpy()[0], [1 - 0.9 ** 10, -(1 - 0.9 ** 10)], rtol=1e-5)
 
 
 def test_presets_and_validation():
