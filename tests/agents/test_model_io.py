@@ -1,5 +1,6 @@
 """Model files and checkpoints load without running code (torch.load(weights_only=True))."""
 
+import json
 import os
 
 import pytest
@@ -45,8 +46,6 @@ def test_a_checkpoint_with_a_reduce_payload_is_refused_not_executed(tmp_path):
     state = ck / "state.pt"
     torch.save({"loop": Payload(str(marker)), "rng": {}}, state)
     # keep the manifest's size check satisfied: the payload must reach the unpickler
-    import json
-
     m = json.loads((ck / "manifest.json").read_text())
     m["files"]["state.pt"] = os.path.getsize(state)
     (ck / "manifest.json").write_text(json.dumps(m))
@@ -74,3 +73,64 @@ def test_model_round_trip_and_clear_errors(tmp_path):
         load_model(p)
     with pytest.raises(ValueError, match="DQNConfig"):
         make_agent("ddpg", DQNConfig(), SPEC)
+
+
+@pytest.fixture(scope="module")
+def one_checkpoint(tmp_path_factory):
+    """A finished 1-episode toy run (its checkpoint ckpt-000001) and its configs, copied fresh per test."""
+    d = tmp_path_factory.mktemp("ckpt")
+    rc = RunConfig(algo="dqn", episodes=1, seed=0, env="toy", env_kwargs=TINY_ENV, tensorboard=False,
+                   checkpoint_every=1)
+    cfg = DQNConfig(learning_starts=10, buffer_size=50, batch_size=4, network=NetworkConfig(fc_dims=(8,)))
+    train(rc, cfg, d / "r", progress=False)
+    return d / "r", rc, cfg
+
+
+@pytest.mark.parametrize("fname", ["agent.pt", "state.pt", "replay_frames.npy", "replay_rewards.npy",
+                                   "replay_meta.json"])
+def test_a_truncated_checkpoint_file_is_refused_by_name_before_it_is_read(tmp_path, one_checkpoint, fname):
+    import shutil
+
+    run, _, _ = one_checkpoint
+    ckpts = tmp_path / "checkpoints"
+    shutil.copytree(run / "checkpoints", ckpts)
+    p = ckpts / "ckpt-000001" / fname
+    size = p.stat().st_size
+    p.write_bytes(p.read_bytes()[: size - 7])  # 7 bytes short: small enough that a reader might not notice
+    with pytest.raises(ValueError) as info:
+        latest_checkpoint(ckpts)
+    assert str(info.value) == f"checkpoint file is truncated: {p} ({size - 7} bytes, expected {size})"
+    # a file that grew is refused the same way (the manifest records exact sizes)
+    p.write_bytes(b"\0" * (size + 3))
+    with pytest.raises(ValueError, match=rf"truncated: {p} \({size + 3} bytes, expected {size}\)"):
+        latest_checkpoint(ckpts)
+
+
+def test_resume_from_a_truncated_replay_names_the_file(tmp_path, one_checkpoint):
+    import shutil
+
+    run, rc, cfg = one_checkpoint
+    shutil.copytree(run, tmp_path / "r")
+    p = tmp_path / "r" / "checkpoints" / "ckpt-000001" / "replay_frames.npy"
+    p.write_bytes(p.read_bytes()[:-100])
+    longer = RunConfig(**{**rc.to_dict(), "episodes": 2})
+    with pytest.raises(ValueError, match=rf"checkpoint file is truncated: {p} "):
+        train(longer, cfg, tmp_path / "r", resume=True, progress=False)
+
+
+def test_a_missing_checkpoint_file_or_pointer_is_named(tmp_path, one_checkpoint):
+    import shutil
+
+    run, _, _ = one_checkpoint
+    ckpts = tmp_path / "checkpoints"
+    shutil.copytree(run / "checkpoints", ckpts)
+    assert latest_checkpoint(ckpts) == ckpts / "ckpt-000001"
+    (ckpts / "ckpt-000001" / "replay_actions.npy").unlink()
+    with pytest.raises(ValueError, match=rf"checkpoint file missing: {ckpts / 'ckpt-000001' / 'replay_actions.npy'}$"):
+        latest_checkpoint(ckpts)
+    (ckpts / "LATEST").write_text(json.dumps({"checkpoint": "../elsewhere", "episode": 1}))
+    with pytest.raises(ValueError, match=r"checkpoint pointer is corrupt or truncated: .*LATEST"):
+        latest_checkpoint(ckpts)
+    (ckpts / "LATEST").unlink()
+    with pytest.raises(ValueError, match="no checkpoint to resume from: .*LATEST does not exist"):
+        latest_checkpoint(ckpts)
