@@ -8,7 +8,7 @@ from policy_models import write_policy
 
 from ldvrl_runtime.actions import Action, ActionSpeeds
 from ldvrl_runtime.detectors import SegMaskDetector
-from ldvrl_runtime.frames import FrameBuffer, FrameSpec
+from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.io import EpisodeEnd, EpisodeStart, Frame, NullSink
 from ldvrl_runtime.pipeline import FAULTS, FaultPolicy, Tracker, serve
 from ldvrl_runtime.policy import OnnxPolicy
@@ -58,29 +58,7 @@ def stacked_depths(pol: SpyPolicy) -> list[float]:
     return [round(float(f.mean()) * SPEC.max_depth_m, 4) for f in frames]
 
 
-# ---------------------------------------------------------------------------------------------- ring buffer
-def test_frame_buffer_pads_with_the_oldest_frame_and_keeps_the_newest_n():
-    buf = FrameBuffer(5, (2,))
-    with pytest.raises(ValueError, match="empty"):
-        buf.stack()
-    buf.push(np.array([1.0, 1.0]))
-    buf.push(np.array([2.0, 2.0]))
-    np.testing.assert_array_equal(buf.stack()[:, 0], [1, 1, 1, 1, 2])
-    for v in (3, 4, 5, 6):
-        buf.push(np.array([v, v], np.float32))
-    np.testing.assert_array_equal(buf.stack()[:, 0], [2, 3, 4, 5, 6])
-    buf.repeat_newest(2)
-    np.testing.assert_array_equal(buf.stack()[:, 0], [4, 5, 6, 6, 6])
-    with pytest.raises(ValueError, match=r"shape \(2,\)"):
-        buf.push(np.zeros(3))
-
-
-def test_frame_buffer_copies_what_it_is_given():
-    buf = FrameBuffer(2, (1,))
-    a = np.array([1.0])
-    buf.push(a)
-    a[0] = 9.0
-    assert buf.newest[0] == 1.0
+# The FrameBuffer ring itself is tested in tests/runtime/test_frames.py (it lives in ldvrl_runtime.frames).
 
 
 # ---------------------------------------------------------------------------------------------- decisions
