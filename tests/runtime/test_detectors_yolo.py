@@ -147,12 +147,25 @@ def test_head_candidates_equal_the_thresholded_full_decode(micro, target_class):
 
 
 def test_nms_suppresses_overlaps_and_keeps_best_first():
-    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [50, 50, 60, 60]], dtype=np.float32)
+    # Boxes away from the origin, so that (x2, y2) is not (w, h): box 1 overlaps box 0 (IoU 81 / 119 = 0.68) and
+    # not box 2 (x 111 < 120). Read as (x, y, w, h) = (x1, y1, x2, y2), box 1 would reach x 212 and swallow box 2
+    # (IoU 0.61): box 2 would be suppressed.
+    boxes = np.array([[100, 200, 110, 210], [101, 201, 111, 211], [120, 200, 130, 210]], dtype=np.float32)
     scores = np.array([0.6, 0.9, 0.7], dtype=np.float32)
     assert nms(boxes, scores, 0.1, 0.45).tolist() == [1, 2]
     assert nms(boxes, scores, 0.65, 0.45).tolist() == [1, 2]
     assert nms(boxes, scores, 0.1, 0.99).tolist() == [1, 2, 0]
+    assert nms(boxes, scores, 0.75, 0.45).tolist() == [1]  # box 2 (0.7) is below the score threshold
     assert nms(np.empty((0, 4), np.float32), np.empty(0, np.float32), 0.1, 0.5).size == 0
+
+
+def test_nms_threshold_boundary_on_a_hand_computed_iou():
+    # (100, 100)-(120, 120) and (110, 100)-(130, 120): intersection 10 x 20 = 200, union 400 + 400 - 200 = 600,
+    # IoU 1/3: suppressed above a 0.33 threshold, kept at 0.34. (As x, y, w, h they would overlap 0.79.)
+    boxes = np.array([[100, 100, 120, 120], [110, 100, 130, 120]], dtype=np.float32)
+    scores = np.array([0.5, 0.8], dtype=np.float32)
+    assert nms(boxes, scores, 0.1, 0.33).tolist() == [1]
+    assert nms(boxes, scores, 0.1, 0.34).tolist() == [1, 0]
 
 
 class _FakeBackend(YoloDetector):
