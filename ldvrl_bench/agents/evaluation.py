@@ -7,6 +7,10 @@ evaluation episode is one the agent trained on. Agents act greedily (no explorat
 Metrics per episode: success (info["is_success"]), length, return, collision (outcome "collision" or
 "out_of_bounds"), target lost (outcome "lost"). Each metric's mean comes with a percentile bootstrap
 95% confidence interval over episodes (10,000 resamples, seeded).
+
+Conditions: ``env_overrides`` (``EnvConfig`` fields, ``--env-set``) are applied on top of each run's own
+recorded env config and of a baseline's ``env_kwargs`` alike, and ``wrappers`` (``sim.wrappers``) wrap
+every env, so a run and a baseline fly the same condition on the same episodes (``agents/suite.py``).
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ POLICIES = BASELINES
 METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
 _METRIC_FIELDS = {"success_rate": "success", "mean_length": "length", "mean_return": "return",
                   "collision_rate": "collision", "lost_rate": "lost"}
-__all__ = ["METRICS", "POLICIES", "bootstrap_ci", "evaluate", "model_file_of", "summarize"]
+__all__ = ["METRICS", "POLICIES", "apply_env_overrides", "bootstrap_ci", "evaluate", "model_file_of", "summarize"]
+#: (wrapper name, keyword arguments) as ``sim.wrappers.wrap`` takes them.
+Wrappers = tuple[tuple[str, dict[str, Any]], ...]
 #: An evaluation source: (name, builder of (env, policy)).
 Source = tuple[str, Callable[[], tuple[gym.Env[Any, Any], EpisodePolicy]]]
 
@@ -77,24 +83,61 @@ def model_file_of(run: str | Path) -> Path:
     raise ValueError(f"run {p} does not exist: give a run directory (holding a model.pt) or a .pt model file")
 
 
-def model_source(model: Path) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
-    """The env a model file was trained in (its full recorded config) and its greedy policy."""
+def apply_env_overrides(env: str, env_kwargs: dict[str, Any], overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """``env_kwargs`` with ``overrides`` set; for the tracking env each is type-checked against its
+    ``EnvConfig`` field (``ldvrl_runtime.configs.check_value``: an unknown name or a bad value is a
+    ValueError naming it), and ``reward.FIELD`` / ``speeds.FIELD`` set one field of those nested configs."""
+    out = dict(env_kwargs)
+    if not overrides:
+        return out
+    from ldvrl_bench import ENV_ID
+    from ldvrl_bench.agents.envs import env_id
+
+    if env_id(env) != ENV_ID:  # the toy task's constructor checks its own arguments
+        return {**out, **overrides}
+    from ldvrl_bench.sim.config import EnvConfig, RewardConfig
+    from ldvrl_runtime.actions import ActionSpeeds
+    from ldvrl_runtime.configs import check_value, config_to_dict
+
+    nested = {"reward": RewardConfig, "speeds": ActionSpeeds}
+    for key, value in overrides.items():
+        head, _, sub = key.partition(".")
+        if sub and head in nested:
+            current = out.get(head)
+            base = dict(current) if isinstance(current, dict) else config_to_dict(nested[head]())
+            base[sub] = check_value(nested[head], sub, value)
+            out[head] = base
+        else:
+            out[key] = check_value(EnvConfig, key, value)
+    EnvConfig.from_dict(out)  # the whole config's own checks (ranges, consistency) fail here, by name
+    return out
+
+
+def model_source(model: Path, env_overrides: dict[str, Any] | None = None,
+                 wrappers: Wrappers = ()) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
+    """The env a model file was trained in (its full recorded config, with ``env_overrides`` set and
+    ``wrappers`` around it) and its greedy policy."""
+    from ldvrl_bench.sim.wrappers import wrap
+
     agent, rec = load_model(model)
     rc = RunConfig.from_dict(rec["run_config"])
-    env_kwargs = rec.get("env_config") or rc.env_kwargs
-    return make_env(rc.env, env_kwargs, rc.input_kind), agent.policy()
+    env_kwargs = apply_env_overrides(rc.env, rec.get("env_config") or rc.env_kwargs, env_overrides)
+    return wrap(make_env(rc.env, env_kwargs, rc.input_kind), wrappers), agent.policy()
 
 
 def baseline_source(policy: str, env: str, env_kwargs: dict[str, Any], input_kind: str,
-                    seed: int) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
-    e = make_env(env, env_kwargs, input_kind)
+                    seed: int, wrappers: Wrappers = ()) -> tuple[gym.Env[Any, Any], EpisodePolicy]:
+    from ldvrl_bench.sim.wrappers import wrap
+
+    e = wrap(make_env(env, env_kwargs, input_kind), wrappers)
     return e, make_policy(policy, seed=seed, env=e)
 
 
 def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, episodes: int = 20,
              seeds: Sequence[int] = (0,), env: str = "uav", env_kwargs: dict[str, Any] | None = None,
              input_kind: str = "depth", n_boot: int = 10_000, progress: bool = False,
-             policies: Sequence[tuple[str, Policy, FrameSpec]] = ()) -> dict[str, Any]:
+             policies: Sequence[tuple[str, Policy, FrameSpec]] = (),
+             env_overrides: dict[str, Any] | None = None, wrappers: Wrappers = ()) -> dict[str, Any]:
     """Evaluate trained runs (greedy) or a baseline on held-out episodes.
 
     Args:
@@ -111,6 +154,9 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
         policies: (name, policy, frame spec) of runtime ``Policy`` objects (torch ``TorchPolicy``, ONNX
             ``OnnxPolicy``) to fly in ``env`` / ``env_kwargs``, e.g. to compare an exported model with its
             source run on the same episodes.
+        env_overrides: ``EnvConfig`` fields set on top of every source's env config (a run's own, or
+            ``env_kwargs``), type-checked (``apply_env_overrides``).
+        wrappers: sensor wrappers around every source's env (``sim.wrappers.wrap``).
 
     Returns:
         {"pooled": summary over every episode, "per_source": [{"source", "summary"}], "episodes": records}.
@@ -128,16 +174,20 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     if not seeds:
         raise ValueError("seeds must name at least one evaluation seed")
     env_seeds = eval_env_seeds(seeds, episodes)
+    from ldvrl_bench.sim.wrappers import wrap
+
+    base_kwargs = apply_env_overrides(env, env_kwargs or {}, env_overrides) if (policy or policies) else {}
     sources: list[Source] = []
     for run in runs:
         model = model_file_of(run)
-        sources.append((str(run), lambda model=model: model_source(model)))  # type: ignore[misc]
+        sources.append((str(run), lambda model=model: model_source(model, env_overrides, wrappers)))  # type: ignore[misc]
     for label, runtime_policy, spec in policies:
         sources.append((label, lambda p=runtime_policy, spec=spec: (  # type: ignore[misc]
-            make_env(env, env_kwargs or {}, spec.input_kind), ObservationPolicy(p, spec))))
+            wrap(make_env(env, base_kwargs, spec.input_kind), wrappers), ObservationPolicy(p, spec))))
     if policy:
         first_seed = int(seeds[0])
-        sources.append((policy, lambda: baseline_source(policy, env, env_kwargs or {}, input_kind, first_seed)))
+        sources.append((policy, lambda: baseline_source(policy, env, base_kwargs, input_kind, first_seed,
+                                                        wrappers)))
 
     all_records: list[dict[str, Any]] = []
     per_source = []

@@ -12,7 +12,7 @@ from ldvrl_runtime.configs import check_value, config_from_dict, config_to_dict
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, FRAME_HEIGHT, FRAME_WIDTH, N_FRAMES, FrameSpec
 
 TARGET_KINDS = ("vehicle", "person")
-REWARD_VARIANTS = ("ldvrl", "paper")
+REWARD_VARIANTS = ("ldvrl", "paper", "paper-normalised")
 OBS_MODES = ("depth", "rgb", "depth+rgb", "full")
 
 
@@ -21,14 +21,18 @@ class RewardConfig:
     """Thresholds and shaping of the reward (paper Eq. 8; our reading is in docs/paper-notes.md).
 
     Attributes:
-        variant: "ldvrl" (bounded, case-prioritised reading, default) or "paper" (Eq. 8 literally:
-            first matching case in printed order, distance in pixels; unbounded, kept for comparison).
+        variant: "ldvrl" (bounded, case-prioritised reading, default), "paper" (Eq. 8 literally:
+            first matching case in printed order, distance in pixels; unbounded, kept for comparison) or
+            "paper-normalised" (our case order, with Eq. 8's own shapes 1/d and -d on the distance
+            normalised by the frame's half-diagonal, scaled to [-1, 1]; see sim/reward.py).
         center_band_fraction: width fraction of the central band that earns positive reward (paper 0.5:
             x1 > 32 and x2 < 96 on a 128-px frame; Table 2 sweeps 0.25-0.60).
         too_close_height_fraction: box height above this fraction of the frame height is "too close"
             (paper 0.5 = 36 px).
         too_far_height_fraction: box height below this fraction is "too far" (paper 0.1 = 7.2 px).
         center_distance_scale_px: d0 of the centred reward 1 / (1 + d / d0).
+        normalised_distance_floor: "paper-normalised" only: the centred reward is
+            min(1, floor / d_n), i.e. 1/d scaled so that it reaches 1 at d_n = floor (d_n = d / half-diagonal).
         penalty_floor: no non-terminal step is worse than this (collision and loss are -1).
         collision_reward: reward of a collision / leaving the area.
         lost_reward: reward of the step on which the target is lost.
@@ -39,6 +43,7 @@ class RewardConfig:
     too_close_height_fraction: float = 0.5
     too_far_height_fraction: float = 0.1
     center_distance_scale_px: float = 16.0
+    normalised_distance_floor: float = 0.05
     penalty_floor: float = -0.9
     collision_reward: float = -1.0
     lost_reward: float = -1.0
@@ -55,6 +60,9 @@ class RewardConfig:
         if not self.center_distance_scale_px > 0:
             raise ValueError(f"RewardConfig.center_distance_scale_px must be > 0, "
                              f"got {self.center_distance_scale_px!r}")
+        if not 0.0 < self.normalised_distance_floor <= 1.0:
+            raise ValueError(f"RewardConfig.normalised_distance_floor must be in (0, 1], "
+                             f"got {self.normalised_distance_floor!r}")
         if not -1.0 < self.penalty_floor < 0.0:
             raise ValueError(f"RewardConfig.penalty_floor must be in (-1, 0), got {self.penalty_floor!r}")
         for name in ("collision_reward", "lost_reward"):
@@ -72,10 +80,16 @@ class EnvConfig:
         n_obstacles: obstacles scattered from the world seed (boxes, cylinders, spheres, trees); more
             than the area holds (408-480 by world seed for the defaults) is refused when the env is built.
         obstacle_clearance_m: minimum gap between an obstacle's footprint and the target's path.
+        path_overhangs: beams laid across the target's path above its roof (low branches, gantries:
+            sim/world.py ``plan_overhangs``); the target passes under them, the UAV must climb over or
+            fly round. 0 (default) adds none and leaves the world as before.
         world_seed: seed of the obstacle layout; None draws a new world from every reset seed.
         target_kind: "vehicle" (a car of boxes) or "person" (cylinder body and sphere head).
         target_speed_mps: target speed along its path.
         speed_jitter: fractional speed randomisation per episode (0 = fixed speed).
+        speed_change_step: after this many steps of an episode the target's speed is multiplied by
+            ``speed_change_factor`` (0 = never, the default).
+        speed_change_factor: the factor applied at ``speed_change_step``.
         random_start: start the target at a random point of its path (else at the path's start).
         mirror_path: "never", "always" or "random" (per episode): mirror the path left-right, which
             swaps its left and right turns.
@@ -109,10 +123,13 @@ class EnvConfig:
     area_m: tuple[float, float] = (115.0, 100.0)
     n_obstacles: int = 40
     obstacle_clearance_m: float = 3.0
+    path_overhangs: int = 0
     world_seed: int | None = 0
     target_kind: str = "vehicle"
     target_speed_mps: float = 1.5
     speed_jitter: float = 0.0
+    speed_change_step: int = 0
+    speed_change_factor: float = 1.0
     random_start: bool = True
     mirror_path: str = "never"
     path_scale: float = 1.0
@@ -158,6 +175,8 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.area_m must be two positive sizes (x, y), got {self.area_m!r}")
         object.__setattr__(self, "area_m", (float(self.area_m[0]), float(self.area_m[1])))
         integer("n_obstacles", 0)
+        integer("path_overhangs", 0)
+        integer("speed_change_step", 0)
         integer("frame_width", 8)
         integer("frame_height", 8)
         integer("n_frames", 1)
@@ -168,7 +187,7 @@ class EnvConfig:
         integer("render_height", 16)
         for name in ("frame_interval_s", "action_duration_s", "physics_dt_s", "max_depth_m", "near_plane_m",
                      "uav_radius_m", "max_altitude_m", "start_distance_m", "start_altitude_m",
-                     "target_speed_mps", "path_scale"):
+                     "target_speed_mps", "path_scale", "speed_change_factor"):
             positive(name)
         for name in ("obstacle_clearance_m", "speed_jitter", "velocity_time_constant_s", "yaw_time_constant_s"):
             positive(name, allow_zero=True)

@@ -197,6 +197,8 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
             raise RuntimeError("step() called with no episode running (before reset() or after the episode "
                                "ended): call reset() first")
         cfg = self.config
+        if cfg.speed_change_step and self._steps == cfg.speed_change_step:  # a speed change within the episode
+            self._target_speed *= cfg.speed_change_factor
         images, collided = self._advance(cfg.speeds.command(a))
         obs, box = self._observation(images)
         self._steps += 1
@@ -263,7 +265,7 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
             cfg = self.config
             path = TargetPath(scale=cfg.path_scale, mirrored=mirrored)
             self._worlds[key] = World(cfg.area_m, path, cfg.n_obstacles, cfg.obstacle_clearance_m, world_seed,
-                                      cfg.target_kind, cfg.uav_radius_m)
+                                      cfg.target_kind, cfg.uav_radius_m, cfg.path_overhangs)
         return self._worlds[key]
 
     def _out_of_bounds(self) -> bool:

@@ -18,6 +18,12 @@ off_center   otherwise                                   max(floor, -d / W)     
 ``d`` is the Euclidean distance in pixels from the box centre to the frame centre. Every non-terminal
 step lies in [-0.9, 1]; collision and loss (-1) are the worst single steps. The "paper" variant is
 Eq. (8) literally (first match in printed order, distances in pixels, 1/d bounded at d >= 1 px).
+
+The "paper-normalised" variant (the third reading) keeps our case order and the height cases, but
+gives the centred and off-centre cases Eq. (8)'s own shapes on a normalised distance
+``d_n = d / (half-diagonal of the frame)`` (in [0, 1]): centred ``min(1, f / d_n)`` (1/d, scaled so it
+reaches 1 at ``d_n = f = normalised_distance_floor``, 0.05 = 3.7 px), off-centre ``max(floor, -d_n)``
+(-d). Every non-terminal step again lies in [-0.9, 1]. How each reading learns: docs/paper-notes.md.
 """
 
 from __future__ import annotations
@@ -68,7 +74,13 @@ def compute_reward(bbox: np.ndarray | None, *, collided: bool, lost: bool, width
         return max(floor, -0.5 * cfg.too_far_height_fraction * height / max(h, 1e-6)), "too_far"
     d = math.hypot((x1 + x2) / 2.0 - width / 2.0, (y1 + y2) / 2.0 - height / 2.0)
     lo, hi = center_band(width, cfg.center_band_fraction)
-    if x1 > lo and x2 < hi:
+    centred = x1 > lo and x2 < hi
+    if cfg.variant == "paper-normalised":
+        d_n = d / math.hypot(width / 2.0, height / 2.0)
+        if centred:
+            return min(1.0, cfg.normalised_distance_floor / max(d_n, 1e-12)), "centered"
+        return max(floor, -d_n), "off_center"
+    if centred:
         return 1.0 / (1.0 + d / cfg.center_distance_scale_px), "centered"
     return max(floor, -d / width), "off_center"
 

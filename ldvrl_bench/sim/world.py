@@ -126,6 +126,41 @@ def plan_obstacles(area_m: tuple[float, float], path: TargetPath, n: int, cleara
     return placed
 
 
+#: Beams across the path: bottom height range (m) above the ground (the vehicle is 1.35 m tall, the person
+#: 1.8 m: both pass under), thickness and length (m; the default 3 m clearance on each side of the path).
+OVERHANG_BOTTOM_M = (1.9, 3.2)
+OVERHANG_THICKNESS_M = 0.4
+OVERHANG_LENGTH_M = 6.0
+
+
+@dataclass(frozen=True)
+class OverhangSpec:
+    """A beam laid across the path: centre (x, y) on the path, the path's heading there, bottom height."""
+
+    x: float
+    y: float
+    heading: float
+    bottom: float
+
+
+def plan_overhangs(path: TargetPath, n: int, seed: int) -> list[OverhangSpec]:
+    """``n`` beams across the path at arc positions drawn uniformly from ``seed`` (their own stream).
+
+    Why overhangs: obstacles are otherwise kept ``obstacle_clearance_m`` off the path and the UAV starts
+    on it, so a UAV that just follows the target never has to avoid anything. A beam above the target's
+    roof and near the UAV's start altitude (2 m) is on the path for the UAV only (low branches, gantries,
+    footbridges). Drawn from a stream of their own, so adding them moves no other obstacle.
+    """
+    rng = np.random.default_rng([seed, 0x0E7A])
+    out = []
+    for _ in range(n):
+        s = float(rng.uniform(0.0, path.length))
+        base, heading = path.pose(s)
+        out.append(OverhangSpec(float(base[0]), float(base[1]), float(heading),
+                                float(rng.uniform(*OVERHANG_BOTTOM_M))))
+    return out
+
+
 @dataclass
 class CameraImage:
     """One capture: RGB uint8 (H, W, 3), planar depth in metres float32 (H, W), segmentation int32 (H, W)."""
@@ -168,10 +203,11 @@ class World:
         seed: seed of the obstacle layout and colours.
         target_kind: "vehicle" or "person".
         uav_radius: UAV collision sphere radius.
+        overhangs: beams across the path (``plan_overhangs``); 0 adds none.
     """
 
     def __init__(self, area_m: tuple[float, float], path: TargetPath, n_obstacles: int, clearance: float,
-                 seed: int, target_kind: str = "vehicle", uav_radius: float = 0.35) -> None:
+                 seed: int, target_kind: str = "vehicle", uav_radius: float = 0.35, overhangs: int = 0) -> None:
         self.area_m = area_m
         self.path = path
         self.client = p.connect(p.DIRECT)
@@ -185,6 +221,7 @@ class World:
                                   rgbaColor=[0.42, 0.47, 0.40, 1.0], physicsClientId=c)
         self.ground_id = p.createMultiBody(0, col, vis, [0, 0, -0.05], physicsClientId=c)
         self.obstacles = [self._make_obstacle(o) for o in plan_obstacles(area_m, path, n_obstacles, clearance, seed)]
+        self.overhang_ids = [self._make_overhang(o) for o in plan_overhangs(path, overhangs, seed)]
         self.target_id, self.target_height = self._make_target(target_kind)
         ucol = p.createCollisionShape(p.GEOM_SPHERE, radius=uav_radius, physicsClientId=c)
         uvis = p.createVisualShapeArray(
@@ -235,6 +272,15 @@ class World:
             pos = [x, y, 0.0]
         body = p.createMultiBody(0, col, vis, pos, orn, physicsClientId=c)
         return Obstacle(kind, x, y, radius, height, body)
+
+    def _make_overhang(self, spec: OverhangSpec) -> int:
+        c = self.client
+        half = [OVERHANG_THICKNESS_M / 2, OVERHANG_LENGTH_M / 2, OVERHANG_THICKNESS_M / 2]
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.4, 0.28, 0.16, 1.0], physicsClientId=c)
+        orn = p.getQuaternionFromEuler([0, 0, spec.heading])  # the beam's long (y) axis lies across the path
+        pos = [spec.x, spec.y, spec.bottom + OVERHANG_THICKNESS_M / 2]
+        return int(p.createMultiBody(0, col, vis, pos, orn, physicsClientId=c))
 
     def _make_target(self, kind: str) -> tuple[int, float]:
         c = self.client
