@@ -62,10 +62,15 @@ class Letterbox:
     pad_y: int
 
     def to_frame(self, xyxy_net: np.ndarray) -> np.ndarray:
-        """Map (N, 4) network-pixel boxes (x1, y1, x2, y2) to frame pixels, clipped to the frame."""
+        """Map (N, 4) network-pixel boxes (x1, y1, x2, y2) to frame pixels, clipped to the frame.
+
+        The inverse of the resize the frame went through: ``new_w / frame_w`` across, ``new_h / frame_h`` down
+        (the rounded sizes, as darknet's ``correct_yolo_boxes``), not ``scale``, which differs from them when
+        ``frame * scale`` is not a whole number of pixels (a 200x90 frame in 128x96: 58 rows, not 57.6).
+        """
         out = np.empty_like(xyxy_net, dtype=np.float32)
-        out[:, 0::2] = (xyxy_net[:, 0::2] - self.pad_x) / self.scale
-        out[:, 1::2] = (xyxy_net[:, 1::2] - self.pad_y) / self.scale
+        out[:, 0::2] = (xyxy_net[:, 0::2] - self.pad_x) * (self.frame_w / self.new_w)
+        out[:, 1::2] = (xyxy_net[:, 1::2] - self.pad_y) * (self.frame_h / self.new_h)
         np.clip(out[:, 0::2], 0.0, self.frame_w, out=out[:, 0::2])
         np.clip(out[:, 1::2], 0.0, self.frame_h, out=out[:, 1::2])
         return out
