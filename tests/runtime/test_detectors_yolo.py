@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import onnx
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ldvrl_bench.yolo.cfgs import micro_cfg
 from ldvrl_bench.yolo.files import export_onnx_file, init_weights_file
+from ldvrl_bench.yolo.weights_io import ConvParams, write_darknet_weights
 from ldvrl_runtime.detectors import DarknetYoloDetector, Detection, InputKind, OnnxYoloDetector
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import sidecar_path
@@ -233,6 +237,147 @@ def test_a_box_entirely_in_the_padding_is_dropped():
     outs[1][0, 0:4, 0, 3] = [-20.0, -20.0, -3.0, -3.0]  # tiny box at the very top row: in the padding
     outs[1][0, 4, 0, 3] = outs[1][0, 5, 0, 3] = 10.0
     assert _FakeBackend(cfg, outs).detect(np.zeros((72, 128), np.float32)) is None
+
+
+# Two heads (strides 32 and 16) on a 128x96 network, 2 anchors each, 2 classes: 2 x (5 + 2) = 14 channels.
+TWO_HEADS = YoloLayout.from_anchors([[(20.0, 30.0), (50.0, 10.0)], [(8.0, 8.0), (12.0, 6.0)]], strides=[32, 16],
+                                    classes=2, channels=1, default_size=(128, 96), source="two heads",
+                                    scale_x_y=[1.2, 1.0])
+
+
+def _sig(x: float) -> float:
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+def _two_head_outputs(second_obj: float) -> list[np.ndarray]:
+    """Head 0, anchor 1, row 1, col 1: tx = ln 3, ty = 0, tw = ln 2, th = ln 0.5, objectness 2, class 1 logit 3.
+    Head 1, anchor 0, row 4, col 1: t = 0, objectness ``second_obj``, class 1 logit 3. Everything else -20."""
+    h0 = np.full((1, 14, 3, 4), -20.0, dtype=np.float32)
+    h0[0, 7:14, 1, 1] = [math.log(3.0), 0.0, math.log(2.0), math.log(0.5), 2.0, -20.0, 3.0]
+    h1 = np.full((1, 14, 6, 8), -20.0, dtype=np.float32)
+    h1[0, 0:7, 4, 1] = [0.0, 0.0, 0.0, 0.0, second_obj, -20.0, 3.0]
+    return [h0, h1]
+
+
+# A 200x90 frame in the 128x96 network: scale min(128/200, 96/90) = 0.64, 128 x round(57.6) = 58 rows, pad_y = 19.
+# Head 0 box: cx = (1 + (0.75 - 0.5) * 1.2 + 0.5) * 32 = 57.6, cy = (1 + 0 + 0.5) * 32 = 48, w = 2 * 50 = 100,
+#   h = 0.5 * 10 = 5 -> network (7.6, 45.5, 107.6, 50.5) -> frame x / 0.64 = (11.875, 168.125),
+#   y: (45.5 - 19) * 90 / 58 = 41.1207, (50.5 - 19) * 90 / 58 = 48.8793 (rows scale by 58/90, what the resize did);
+#   score sigmoid(2) * sigmoid(3).
+# Head 1 box: cx = 1.5 * 16 = 24, cy = 4.5 * 16 = 72, w = h = 8 -> network (20, 68, 28, 76)
+#   -> frame (31.25, (68 - 19) * 90 / 58, 43.75, (76 - 19) * 90 / 58) = (31.25, 76.0345, 43.75, 88.4483).
+FIRST = (7.6 / 0.64, 26.5 * 90 / 58, 107.6 / 0.64, 31.5 * 90 / 58)
+SECOND = (20 / 0.64, 49 * 90 / 58, 28 / 0.64, 57 * 90 / 58)
+
+
+def test_decode_sigmoid_anchors_strides_and_letterbox_by_hand():
+    det = _FakeBackend(TWO_HEADS, _two_head_outputs(second_obj=1.0), target_class=None, conf_threshold=0.5)
+    found = det.detect_all(np.full((90, 200), 5.0, dtype=np.float32))
+    assert len(found) == 2
+    assert found[0].as_box().tolist() == pytest.approx(FIRST, abs=1e-3)
+    assert found[0].confidence == pytest.approx(_sig(2.0) * _sig(3.0), rel=1e-6)
+    assert found[1].as_box().tolist() == pytest.approx(SECOND, abs=1e-3)
+    assert found[1].confidence == pytest.approx(_sig(1.0) * _sig(3.0), rel=1e-6)
+    # class 0 is the target: its probability is sigmoid(-20), nothing passes
+    assert _FakeBackend(TWO_HEADS, _two_head_outputs(1.0), target_class=0).detect(np.zeros((90, 200), np.float32)) \
+        is None
+
+
+@pytest.mark.parametrize("second_obj, want", [(1.0, FIRST), (5.0, SECOND)])
+def test_detect_returns_the_highest_scoring_box(second_obj, want):
+    """Two separate boxes (no NMS between them): ``detect`` is the best one, whichever head it came from."""
+    det = _FakeBackend(TWO_HEADS, _two_head_outputs(second_obj), target_class=1)
+    best = det.detect(np.full((90, 200), 5.0, dtype=np.float32))
+    assert best is not None and best.as_box().tolist() == pytest.approx(want, abs=1e-3)
+    assert best.confidence == pytest.approx(_sig(max(2.0, second_obj)) * _sig(3.0), rel=1e-6)
+
+
+# ---------------------------------------------------------------------- a hand-weighted network, real backends
+#: A depth YOLO whose output is known by hand: conv 1x1 (w -1, b 1) turns normalised depth d into nearness 1 - d;
+#: five 2x2 max-pools give the nearest pixel of each 32x32 cell (grid 4 x 3); the head conv (1 anchor 20x30, 1 class)
+#: has zero weights except objectness = 40 * nearness - 20, and biases tx = ln 3, ty = -ln 3, tw = ln 1.5, th = 0,
+#: class logit 10. So a cell whose nearest point is at 8 m (d 0.4, nearness 0.6) has objectness logit 4, at 9 m
+#: (nearness 0.55) logit 2, at 20 m logit -20.
+HAND_CFG = ("[net]\nbatch=1\nsubdivisions=1\nwidth=128\nheight=96\nchannels=1\n\n"
+            "[convolutional]\nfilters=1\nsize=1\nstride=1\npad=1\nactivation=linear\n\n"
+            + "[maxpool]\nsize=2\nstride=2\n\n" * 5
+            + "[convolutional]\nfilters=6\nsize=1\nstride=1\npad=1\nactivation=linear\n\n"
+            "[yolo]\nmask=0\nanchors=20,30\nclasses=1\nnum=1\nscale_x_y=1.0\n")
+
+
+@pytest.fixture(scope="module")
+def hand_model(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("hand")
+    cfg_path = d / "hand.cfg"
+    cfg_path.write_text(HAND_CFG)
+    cfg = DarknetCfg.from_file(cfg_path)
+    nearness = ConvParams(biases=np.array([1.0], np.float32), weights=np.full((1, 1, 1, 1), -1.0, np.float32))
+    head = ConvParams(biases=np.array([math.log(3), -math.log(3), math.log(1.5), 0.0, -20.0, 10.0], np.float32),
+                      weights=np.array([0, 0, 0, 0, 40, 0], np.float32).reshape(6, 1, 1, 1))
+    weights = write_darknet_weights(d / "hand.weights", cfg, [nearness, head])
+    return {"cfg": cfg_path, "weights": weights, "onnx": export_onnx_file(cfg_path, weights, d / "hand.onnx")}
+
+
+def _two_targets(left_m: float, right_m: float) -> np.ndarray:
+    """A 128x72 depth frame at 20 m with two 32x32 blocks: frame rows 20-51 (network rows 32-63, grid row 1) at
+    columns 32-63 (grid col 1) and 64-95 (grid col 2)."""
+    f = np.full((72, 128), 20.0, dtype=np.float32)
+    f[20:52, 32:64], f[20:52, 64:96] = left_m, right_m
+    return f
+
+
+# Grid row 1: cy = (1 + sigmoid(-ln 3)) * 32 = 1.25 * 32 = 40 -> frame 40 - 12 = 28, h 30 -> y 13..43.
+# Col 1: cx = (1 + sigmoid(ln 3)) * 32 = 56, w 1.5 * 20 = 30 -> x 41..71; col 2: cx = 88 -> x 73..103.
+LEFT_BOX, RIGHT_BOX = (41.0, 13.0, 71.0, 43.0), (73.0, 13.0, 103.0, 43.0)
+SCORE_8M, SCORE_9M = _sig(4.0) * _sig(10.0), _sig(2.0) * _sig(10.0)  # 0.981969, 0.880757
+
+
+@pytest.mark.parametrize("backend", ["opencv", "ort"])
+@pytest.mark.parametrize("left_m, right_m, best, other", [(8.0, 9.0, LEFT_BOX, RIGHT_BOX), (9.0, 8.0, RIGHT_BOX, LEFT_BOX)])
+def test_a_hand_weighted_network_finds_the_nearest_target_through_the_real_backend(hand_model, backend, left_m,
+                                                                                   right_m, best, other):
+    det = (DarknetYoloDetector(hand_model["cfg"], hand_model["weights"]) if backend == "opencv"
+           else OnnxYoloDetector(hand_model["onnx"]))
+    frame = _two_targets(left_m, right_m)
+    found = det.detect(frame)
+    assert found is not None
+    assert found.as_box().tolist() == pytest.approx(best, abs=1e-3)
+    assert found.confidence == pytest.approx(SCORE_8M, abs=1e-5)
+    every = det.detect_all(frame)
+    assert [d.as_box().tolist() for d in every] == [pytest.approx(best, abs=1e-3), pytest.approx(other, abs=1e-3)]
+    assert [d.confidence for d in every] == pytest.approx([SCORE_8M, SCORE_9M], abs=1e-5)
+    assert det.detect(np.full((72, 128), 20.0, dtype=np.float32)) is None  # nothing near: no detection
+
+
+# ---------------------------------------------------------------------- letterbox round trip (property)
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(frame_w=st.integers(1, 700), frame_h=st.integers(1, 700), net_w=st.integers(1, 20).map(lambda k: 32 * k),
+       net_h=st.integers(1, 20).map(lambda k: 32 * k), corners=st.tuples(*[st.floats(0.0, 1.0)] * 4))
+def test_letterbox_unmap_inverts_the_resize(frame_w, frame_h, net_w, net_h, corners):
+    """A frame box, mapped the way the resize moves pixel edges (x * new_w / frame_w + pad_x, same in y), comes back
+    within 1e-4 px: the letterbox for any frame and network size, not only the shipped 128x72 in 128x96."""
+    g = letterbox(frame_w, frame_h, net_w, net_h)
+    assert 1 <= g.new_w <= net_w and 1 <= g.new_h <= net_h and g.pad_x >= 0 and g.pad_y >= 0
+    u = sorted(corners[0::2])
+    v = sorted(corners[1::2])
+    box = np.array([[u[0] * frame_w, v[0] * frame_h, u[1] * frame_w, v[1] * frame_h]], dtype=np.float64)
+    net = box.copy()
+    net[:, 0::2] = box[:, 0::2] * g.new_w / frame_w + g.pad_x
+    net[:, 1::2] = box[:, 1::2] * g.new_h / frame_h + g.pad_y
+    # float64 in: a float32 network coordinate near 544 alone carries 3e-5 px, x7 when the frame was shrunk 7 times
+    np.testing.assert_allclose(g.to_frame(net), box, atol=1e-4, rtol=0)
+
+
+def test_letterbox_of_a_non_square_non_multiple_frame_by_hand():
+    # 200x90 in 128x96: scale 0.64, 128 x round(57.6) = 58 rows, pad_y (96 - 58) // 2 = 19
+    g = letterbox(200, 90, 128, 96)
+    assert (g.new_w, g.new_h, g.pad_x, g.pad_y) == (128, 58, 0, 19)
+    # the bottom-right frame corner (200, 90) is network (128, 19 + 58 = 77)
+    np.testing.assert_allclose(g.to_frame(np.array([[0, 19, 128, 77]], np.float32)), [[0, 0, 200, 90]], atol=1e-4)
+    # 75x50 in 64x32: scale min(0.853, 0.64) = 0.64, 48 x 32, pad_x (64 - 48) // 2 = 8
+    g = letterbox(75, 50, 64, 32)
+    assert (g.new_w, g.new_h, g.pad_x, g.pad_y) == (48, 32, 8, 0)
+    np.testing.assert_allclose(g.to_frame(np.array([[8, 0, 56, 32]], np.float32)), [[0, 0, 75, 50]], atol=1e-4)
 
 
 # ---------------------------------------------------------------------- backends agree
