@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ldvrl_bench.agents.replay import ReplayBuffer
-from ldvrl_runtime.frames import FrameSpec, dequantize_to_input, normalize_depth, quantize_depth
+from ldvrl_runtime.frames import FrameSpec
 
 SPEC = FrameSpec(width=16, height=8, n_frames=2)
 
@@ -71,18 +73,24 @@ def test_slot_eviction_when_episodes_are_very_short():
     np.testing.assert_allclose(b.next_bbox[:, 1] * SPEC.height, 1.0)
 
 
-def test_depth_is_quantised_within_the_stated_error():
-    spec = FrameSpec(width=16, height=8, n_frames=2, max_depth_m=20.0)
+@pytest.mark.parametrize("max_depth", [12.5, 40.0])
+def test_depth_is_stored_as_codes_over_the_specs_range(max_depth):
+    """A non-default depth range: codes are rint(d / max_depth * 255), and the batch is code / 255."""
+    spec = FrameSpec(width=16, height=8, n_frames=2, max_depth_m=max_depth)
     rb = ReplayBuffer(4, spec)
-    depth = np.random.default_rng(1).uniform(0, 30, (2, 8, 16)).astype(np.float32)
+    depth = np.zeros((2, 8, 16), np.float32)
+    depth[0] = 0.2 * max_depth  # -> 0.2 -> code 51
+    depth[1, :4] = 0.5 * max_depth + 0.01  # just over half -> 127.5+ -> code 128
+    depth[1, 4:] = 2 * max_depth  # beyond the range -> 1.0 -> code 255
     rb.start_episode({"depth_frames": depth, "bounding_box": np.full(4, -1, np.float32)})
     rb.add(0, 0.0, True, {"depth_frames": depth, "bounding_box": np.full(4, -1, np.float32)})
     assert rb.frames.dtype == np.uint8
+    assert rb.frames[0, 0, 0, 0] == 51 and rb.frames[0, 1, 0, 0] == 128 and rb.frames[0, 1, 7, 15] == 255
     b = rb.get(rb.transition_indices())
-    err_m = np.abs(b.frames[0] - normalize_depth(depth, 20.0)) * 20.0
-    assert err_m.max() <= 20.0 / 510 + 1e-6
-    np.testing.assert_array_equal(b.frames[0], dequantize_to_input(quantize_depth(depth, 20.0)))
-    assert np.all(b.bbox == -1)
+    np.testing.assert_allclose(b.frames[0, 0], 51 / 255, rtol=1e-6)
+    np.testing.assert_allclose(b.frames[0, 1, :4], 128 / 255, rtol=1e-6)
+    np.testing.assert_allclose(b.frames[0, 1, 4:], 1.0)
+    assert np.all(b.bbox == -1) and np.all(b.next_bbox == -1)
 
 
 def test_rgb_frames_are_stored_losslessly_in_network_layout():
@@ -122,6 +130,12 @@ def test_bad_input_is_rejected_clearly():
         rb.add(1.5, 0.0, False, obs(0, 1))
     with pytest.raises(ValueError, match="reward"):
         rb.add(1, float("nan"), False, obs(0, 1))
+    # an episode ends on termination and on truncation alike: the next add needs a new start_episode
+    for terminated, truncated in ((True, False), (False, True)):
+        rb.start_episode(obs(1, 0))
+        rb.add(1, 0.0, terminated, obs(1, 1), truncated=truncated)
+        with pytest.raises(ValueError, match=r"no open episode: call start_episode\(obs\) first"):
+            rb.add(1, 0.0, False, obs(1, 2))
 
 
 def test_save_load_roundtrip_and_truncated_file(tmp_path):
@@ -189,3 +203,65 @@ def test_load_accepts_whole_array_files_of_older_checkpoints(tmp_path):
     np.save(tmp_path / "replay_rewards.npy", np.zeros(21, np.float32))  # longer than the buffer
     with pytest.raises(ValueError, match="replay_rewards.npy"):
         ReplayBuffer(20, SPEC).load(tmp_path)
+
+
+# ------------------------------------------------------------------------------------ property: pairing
+PSPEC = FrameSpec(width=64, height=64, n_frames=1, max_depth_m=10.0)
+
+
+def _code(ep: int, step: int) -> int:
+    return (7 * ep + step) % 251 + 1  # the uint8 code that identifies (episode, step) in the frames
+
+
+def _pobs(ep: int, step: int) -> dict[str, np.ndarray]:
+    depth = np.full((1, 64, 64), _code(ep, step) * 10.0 / 255, np.float32)  # a depth that is exactly that code
+    return {"depth_frames": depth, "bounding_box": np.array([ep, step, ep + 1, step + 1], np.float32)}
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(capacity=st.integers(1, 25), extra_slots=st.integers(0, 30),
+       episodes=st.lists(st.tuples(st.integers(1, 12), st.sampled_from(["terminated", "truncated", "open"])),
+                         min_size=1, max_size=12),
+       seed=st.integers(0, 2**16))
+def test_the_replay_pairs_each_s_with_its_own_s_prime_and_never_spans_episodes(capacity, extra_slots, episodes,
+                                                                               seed):
+    """Random episode lengths and ends, wrapping both rings: every live transition is exactly the one added,
+    its s' the observation after its s in the same episode, and the live ones are the newest added."""
+    rb = ReplayBuffer(capacity, PSPEC, obs_slots=max(2, capacity + extra_slots))
+    added = []  # (episode, step of s', terminated) of every transition, in order
+    observations = 0
+    for ep, (length, end) in enumerate(episodes):
+        rb.start_episode(_pobs(ep, 0))
+        observations += 1
+        for t in range(1, length + 1):
+            last = t == length and end != "open"
+            rb.add(ep * 8 + t % 8, float(1000 * ep + t), last and end == "terminated", _pobs(ep, t),
+                   truncated=last and end == "truncated")
+            added.append((ep, t, last and end == "terminated"))
+            observations += 1
+        if end == "open" and ep < len(episodes) - 1:
+            rb.add(ep * 8 + (length + 1) % 8, float(1000 * ep + length + 1), False, _pobs(ep, length + 1),
+                   truncated=True)  # an open episode is cut off (truncated) before the next one starts
+            added.append((ep, length + 1, False))
+            observations += 1
+    assert rb.total_transitions == len(added)
+    assert 1 <= len(rb) <= capacity
+    if rb.obs_slots >= observations:  # no observation slot was ever reused: only the capacity limits
+        assert len(rb) == min(capacity, len(added))
+    for b in (rb.get(rb.transition_indices()), rb.sample(64, np.random.default_rng(seed))):
+        ep_s, step_s = np.rint(b.bbox[:, 0] * 64).astype(int), np.rint(b.bbox[:, 1] * 64).astype(int)
+        ep_n, step_n = np.rint(b.next_bbox[:, 0] * 64).astype(int), np.rint(b.next_bbox[:, 1] * 64).astype(int)
+        assert np.array_equal(ep_s, ep_n) and np.array_equal(step_n, step_s + 1)  # same episode, next step
+        assert np.array_equal(b.rewards, 1000 * ep_n + step_n)  # the transition's own reward ...
+        assert np.array_equal(b.actions, ep_s * 8 + step_n % 8)  # ... and action
+        codes_s = np.rint(b.frames[:, 0, 0, 0] * 255).astype(int)
+        codes_n = np.rint(b.next_frames[:, 0, 0, 0] * 255).astype(int)
+        assert codes_s.tolist() == [_code(e, s) for e, s in zip(ep_s, step_s, strict=True)]  # frames agree too
+        assert codes_n.tolist() == [_code(e, s) for e, s in zip(ep_n, step_n, strict=True)]
+        want_term = {(e, s): term for e, s, term in added}
+        assert b.terminated.tolist() == [float(want_term[(e, s)]) for e, s in zip(ep_n, step_n, strict=True)]
+    # the live transitions, oldest first, are the newest ones added (a suffix of the history, in order)
+    live = rb.get(rb.transition_indices())
+    got = list(zip(np.rint(live.next_bbox[:, 0] * 64).astype(int).tolist(),
+                   np.rint(live.next_bbox[:, 1] * 64).astype(int).tolist(), strict=True))
+    assert got == [(e, s) for e, s, _ in added[len(added) - len(rb):]]
