@@ -200,3 +200,13 @@ def test_dqn_and_ddpg_share_one_off_policy_base_and_the_config_rule():
     assert NetworkConfig.from_dict({"head_hidden": [4]}) == NetworkConfig(head_hidden=(4,))
     with pytest.raises(ValueError, match=r"unknown field\(s\) \['width'\]"):
         NetworkConfig.from_dict({"width": 3})
+
+
+def test_greedy_action_ties_go_to_the_lowest_id():
+    agent = DQNAgent(DQNConfig(network=SMALL), SPEC)
+    agent.q = TableQ([[0, 3, 1, 3, 3, 0, 0, 0]])  # state 0 (all-zero frames): actions 1, 3 and 4 tie at 3
+    o = {"depth_frames": np.zeros((2, 32, 32), np.float32), "bounding_box": np.zeros(4, np.float32)}
+    assert agent.greedy_action(o) == 1
+    assert agent.act(o, np.random.default_rng(0), 0.0) == (1, 1)
+    frames, bbox = np.zeros((2, 32, 32), np.float32), np.zeros(4, np.float32)
+    assert agent.as_policy().act(frames, bbox) == 1

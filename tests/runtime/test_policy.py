@@ -38,6 +38,25 @@ def test_a_conforming_model_reads_its_contract_and_gives_the_hand_computed_actio
     assert p.describe()["sha256"] == sha256_file(tmp_path / "dqn.onnx")
 
 
+def test_argmax_ties_go_to_the_lowest_action_id(tmp_path):
+    """The contract's tie rule, on ties away from id 0 (where "first" and "lowest" and "0" would all agree)."""
+    p = OnnxPolicy(write_policy(tmp_path / "dqn.onnx"))
+    # steering model: q[6] = 0.5 * 0.5 (newest frame at half range) = 0.25 = q[3] = x1 (exact in float32): 3, not 6
+    q = p.q_values(_frames(0.5), BOX_AT_32)
+    assert q[3] == q[6] == np.float32(0.25) and p.act(_frames(0.5), BOX_AT_32) == 3
+    # q[2] = q[5] = q[7] = x1 = 0.25, every other 0: the first of the three, 2
+    B = np.zeros((4, 8), np.float32)
+    B[0, [2, 5, 7]] = 1.0
+    tied = OnnxPolicy(write_policy(tmp_path / "tied.onnx", linear_policy_bytes(None, B)))
+    np.testing.assert_array_equal(tied.q_values(_frames(0.0), BOX_AT_32), [0, 0, 0.25, 0, 0, 0.25, 0, 0.25])
+    assert tied.act(_frames(0.0), BOX_AT_32) == 2
+    # a missing box (-1) makes those three -1: the five zeros tie, lowest id 0
+    assert tied.act(_frames(0.0), NO_BOX) == 0
+    B[0, [2, 5, 7]] = -1.0  # now a missing box makes them +1: 2 again
+    neg = OnnxPolicy(write_policy(tmp_path / "neg.onnx", linear_policy_bytes(None, B)))
+    assert neg.act(_frames(0.0), NO_BOX) == 2
+
+
 def test_input_of_the_wrong_shape_is_a_clear_error(tmp_path):
     p = OnnxPolicy(write_policy(tmp_path / "dqn.onnx"))
     with pytest.raises(ValueError, match=r"frames must have shape \(B, 5, 72, 128\)"):
