@@ -131,8 +131,12 @@ def test_ddpg_trains_resumes_and_saves_a_policy(tmp_path):
     assert rows_of(tmp_path / "part") == rows_of(tmp_path / "full")
     agent, rec = load_model(tmp_path / "full" / "model.pt")
     assert rec["algo"] == "ddpg" and full.summary["train_steps"] > 0
+    # the resumed run ends with exactly the uninterrupted run's actor (bit for bit), hence the same actions
+    resumed, _ = load_model(tmp_path / "part" / "model.pt")
+    for p, q in zip(agent.actor.parameters(), resumed.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
     obs, _ = ToyTrackingEnv(**TINY_ENV).reset(seed=0)
-    assert 0 <= agent.policy()(obs) < 8
+    assert agent.policy()(obs) == resumed.policy()(obs) == int(np.argmax(agent.scores(obs)))
 
 
 def test_rgb_and_lstm_variants_train(tmp_path):
@@ -236,3 +240,62 @@ def test_summary_reports_checkpoint_time_and_a_checkpoint_is_small_for_a_short_r
     # every observation written so far (one per step plus one per reset, warm-up included), not 11,001 slots
     resets = int(rows_of(tmp_path / "r")[-1]["env_episode"]) + 1
     assert frames.shape[0] == res.global_step + resets < 200
+
+
+#: the real tracking env, shrunk: 32 x 32 frames (a 40 deg FOV keeps the car ~7 px tall, so rewards vary), 2 frames,
+#: 4 obstacles, episodes of at most 4 steps, and a non-default depth range that must reach the agent's spec
+UAV_ENV = {"n_obstacles": 4, "frame_width": 32, "frame_height": 32, "n_frames": 2, "fov_deg": 40.0,
+           "max_depth_m": 15.0, "success_steps": 4, "max_steps": 4}
+
+
+def test_dqn_trains_on_the_real_uav_env_end_to_end_and_resumes_exactly(tmp_path):
+    """The loop on ldvrl/UAVTracking-v0 (not the toy): rows, seeds, the saved model and an exact resume."""
+    from ldvrl_bench import ENV_ID
+    from ldvrl_bench.agents.episodes import run_episodes
+    from ldvrl_bench.sim import EnvConfig, TrackingEnv
+    from ldvrl_runtime.frames import FrameSpec
+
+    cfg = DQNConfig(learning_starts=6, buffer_size=60, batch_size=4, target_update_interval=5, learning_rate=1e-3,
+                    network=NetworkConfig(fc_dims=(16,)))
+    rc = RunConfig(algo="dqn", episodes=4, seed=2, env=ENV_ID, env_kwargs=UAV_ENV, checkpoint_every=2,
+                   tensorboard=False, torch_threads=1)
+    full = train(rc, cfg, tmp_path / "full", progress=False)
+    assert full.episodes_done == 4
+    rows = rows_of(tmp_path / "full")
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4]
+    # the warm-up (6 random steps) ran first on its own resets; every training episode has its own even seed
+    assert int(rows[0]["env_episode"]) >= 1
+    assert [int(r["env_seed"]) for r in rows] == [train_env_seed(2, int(r["env_episode"])) for r in rows]
+    assert all(int(r["env_seed"]) % 2 == 0 for r in rows) and len({r["env_seed"] for r in rows}) == 4
+    lengths = [int(r["length"]) for r in rows]
+    assert all(1 <= n <= 4 for n in lengths)
+    steps = [int(r["global_step"]) for r in rows]
+    assert list(np.diff(steps)) == lengths[1:]  # global_step advances by each length
+    assert all(r["outcome"] in {"success", "lost", "collision", "out_of_bounds", "truncated"} for r in rows)
+    assert all((r["outcome"] == "success") == (r["success"] == "1") for r in rows)
+    assert all(int(r["updates"]) == int(r["length"]) for r in rows)  # one update per step (train_frequency=1)
+    assert len({r["return"] for r in rows}) > 1  # the rewards do depend on what happened
+    summary = json.loads((tmp_path / "full" / "summary.json").read_text())["results"]
+    assert summary["warmup"]["steps"] == 6 and summary["episodes"] == 4
+    record = json.loads((tmp_path / "full" / "config.json").read_text())["config"]
+    assert record["run"]["env"] == ENV_ID and EnvConfig.from_dict(record["env"]) == EnvConfig(**UAV_ENV)
+
+    # the saved model loads, carries the env's frame spec (depth range included), and flies the real env
+    agent, rec = load_model(tmp_path / "full" / "model.pt")
+    assert rec["algo"] == "dqn"
+    assert agent.spec == FrameSpec(width=32, height=32, n_frames=2, max_depth_m=15.0, input_kind="depth")
+    env = TrackingEnv(**UAV_ENV)
+    try:
+        records = run_episodes(agent.policy(), env, [eval_env_seed(0, 0), eval_env_seed(0, 1)])
+    finally:
+        env.close()
+    assert [1 <= r["length"] <= 4 for r in records] == [True, True]
+
+    # killed after episode 3 (last checkpoint after episode 2), resumed: the same rows and the same weights
+    train(rc, cfg, tmp_path / "part", progress=False, stop_after_episodes=3)
+    resumed = train(rc, cfg, tmp_path / "part", resume=True, progress=False)
+    assert resumed.global_step == full.global_step
+    assert rows_of(tmp_path / "part") == rows
+    b, _ = load_model(tmp_path / "part" / "model.pt")
+    for p, q in zip(agent.q.parameters(), b.q.parameters(), strict=True):
+        assert torch.equal(p, q)
