@@ -29,7 +29,8 @@ def test_train_resume_evaluate_plot(tmp_path):
     assert cfg["env"]["width"] == 32 and cfg["run"]["seed"] == 1
     # same --out without --resume is refused; --resume extends the run
     again = runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", *TINY])
-    assert again.exit_code != 0 and "already holds a run" in flat(again.output)
+    assert one_line_error(again) == (f"error: run directory {out} already holds a run: pass resume=True (--resume) "
+                                     f"or choose another --out")
     res = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "3", "--no-progress"])
     assert res.exit_code == 0, res.output
     assert len((out / "episodes.csv").read_text().strip().splitlines()) == 1 + 3
@@ -67,16 +68,19 @@ def test_train_resume_evaluate_plot(tmp_path):
 
 
 def test_train_rejects_bad_options(tmp_path):
-    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), "--algo", "ppo", *TINY])
-    assert res.exit_code != 0 and "dqn or ddpg" in flat(res.output)
-    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY, "--set", "learning_rate=-1"])
-    assert res.exit_code != 0 and "learning_rate" in flat(res.output)
-    res = runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY, "--set", "nonsense=1"])
-    assert res.exit_code != 0 and "nonsense" in flat(res.output)
+    x = tmp_path / "x"
+    res = runner.invoke(app, ["train", "--out", str(x), "--algo", "ppo", *TINY])
+    assert one_line_error(res) == "error: --algo must be dqn or ddpg, got 'ppo'"
+    res = runner.invoke(app, ["train", "--out", str(x), *TINY, "--set", "learning_rate=-1"])
+    assert one_line_error(res) == "error: DQNConfig.learning_rate must be > 0, got -1.0"
+    res = runner.invoke(app, ["train", "--out", str(x), *TINY, "--set", "nonsense=1"])
+    assert one_line_error(res).startswith("error: DQNConfig: unknown field 'nonsense'; valid fields: ['adam_eps', ")
+    assert not x.exists()  # refused before anything is written
     res = runner.invoke(app, ["train", "--out", str(tmp_path / "y"), "--resume"])
-    assert res.exit_code != 0 and "config.json" in flat(res.output)
+    assert one_line_error(res) == (f"error: cannot resume: {tmp_path / 'y' / 'config.json'} does not exist "
+                                   f"(not a training run directory)")
     res = runner.invoke(app, ["evaluate", "--policy", "servo", "--env", "toy", "--seeds", "a,b"])
-    assert res.exit_code != 0 and "seeds" in flat(res.output)
+    assert one_line_error(res) == "error: --seeds must be integers like 0,1,2 or 0-4, got 'a,b'"
 
 
 def test_models_reproduces_fig12():
@@ -89,7 +93,7 @@ def test_models_reproduces_fig12():
     table = runner.invoke(app, ["models", "--encoder", "lstm", "--input", "rgb"])
     assert table.exit_code == 0 and "DQN" in table.output and "lstm" in flat(table.output)
     bad = runner.invoke(app, ["models", "--encoder", "gru"])
-    assert bad.exit_code != 0 and "encoder" in flat(bad.output)
+    assert one_line_error(bad) == "error: NetworkConfig.encoder must be one of ('stack', 'lstm'), got 'gru'"
 
 
 def test_bench_replay_json():

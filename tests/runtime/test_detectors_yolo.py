@@ -418,8 +418,10 @@ def test_other_network_sizes_run_and_agree(micro, size):
     assert outs[0].shape[2:] == (size[1] // 32, size[0] // 32)
     for a, b in zip(outs, ox.raw_outputs(frame), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-4)
-    for det in (cv.detect(frame), ox.detect(frame)):
-        assert det is None or (0 <= det.x1 < det.x2 <= 128 and 0 <= det.y1 < det.y2 <= 72)
+    a, b = cv.detect(frame), ox.detect(frame)
+    assert a is not None and b is not None  # untrained weights at threshold 0.05 always leave some box
+    assert np.abs(a.as_box() - b.as_box()).max() <= 1.0 and a.confidence == pytest.approx(b.confidence, abs=1e-4)
+    assert 0 <= a.x1 < a.x2 <= 128 and 0 <= a.y1 < a.y2 <= 72
 
 
 def test_describe_records_backend_and_threads(micro):
