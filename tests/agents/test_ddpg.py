@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 import torch
+from table_networks import QuadraticCritic, TableActor, hand_batch
 
 from ldvrl_bench.agents.common import soft_update
 from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig, ddpg_targets
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.frames import FrameSpec
-from table_networks import QuadraticCritic, TableActor, hand_batch
 
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
 SMALL = NetworkConfig(fc_dims=(32, 16), head_hidden=(16,))

@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 import torch
+from table_networks import TableQ, hand_batch
 
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig, dqn_targets, linear_epsilon
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import ReplayBuffer
 from ldvrl_runtime.frames import FrameSpec
-from table_networks import TableQ, hand_batch
 
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
 SMALL = NetworkConfig(fc_dims=(32, 16))

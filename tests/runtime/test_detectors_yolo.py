@@ -333,7 +333,8 @@ SCORE_8M, SCORE_9M = _sig(4.0) * _sig(10.0), _sig(2.0) * _sig(10.0)  # 0.981969,
 
 
 @pytest.mark.parametrize("backend", ["opencv", "ort"])
-@pytest.mark.parametrize("left_m, right_m, best, other", [(8.0, 9.0, LEFT_BOX, RIGHT_BOX), (9.0, 8.0, RIGHT_BOX, LEFT_BOX)])
+@pytest.mark.parametrize("left_m, right_m, best, other",
+                         [(8.0, 9.0, LEFT_BOX, RIGHT_BOX), (9.0, 8.0, RIGHT_BOX, LEFT_BOX)])
 def test_a_hand_weighted_network_finds_the_nearest_target_through_the_real_backend(hand_model, backend, left_m,
                                                                                    right_m, best, other):
     det = (DarknetYoloDetector(hand_model["cfg"], hand_model["weights"]) if backend == "opencv"
