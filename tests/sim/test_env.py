@@ -214,9 +214,12 @@ def test_bad_actions_raise_value_error(env, bad):
 
 
 def test_numpy_integer_actions_are_accepted(env):
-    env.reset(seed=0)
-    env.step(np.int64(7))
-    env.step(np.array(6))
+    """np.int64(7) hovers and a 0-d array(6) moves forward, exactly as the plain ints would."""
+    _, info0 = env.reset(seed=0)
+    _, _, _, _, hovered = env.step(np.int64(7))
+    assert hovered["uav_position"] == pytest.approx(info0["uav_position"])
+    _, _, _, _, moved = env.step(np.array(6))
+    assert moved["uav_position"] - hovered["uav_position"] == pytest.approx([1.0, 0.0, 0.0])  # 2 m/s x 0.5 s along +x
 
 
 def _play(env, actions):

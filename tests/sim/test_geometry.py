@@ -84,14 +84,18 @@ def test_view_matrix_of_a_level_camera_looking_along_x():
     w = World((60.0, 60.0), TargetPath(scale=0.3), n_obstacles=0, clearance=1.0, seed=0)
     try:
         eye = np.array([1.0, 2.0, 3.0])
+        # OpenGL look-at by hand, column-major as PyBullet returns it. Looking along f = +x with up +z:
+        # side s = f x up = (0, -1, 0), u = s x f = (0, 0, 1); rows [s | -s.eye], [u | -u.eye], [-f | f.eye]
+        # = [0 -1 0 2], [0 0 1 -3], [-1 0 0 1]
         got = view_matrix(eye, 0.0, 0.0, w.client)
-        # looking along +x with +z up: camera x = world -y... computed by PyBullet from eye/target/up
-        want = p.computeViewMatrix([1.0, 2.0, 3.0], [2.0, 2.0, 3.0], [0.0, 0.0, 1.0], physicsClientId=w.client)
-        assert got == pytest.approx(list(want))
-        # yaw 90 deg, pitch -90 deg looks straight down with the camera's up along +y... i.e. target below
+        assert got == pytest.approx([0, 0, -1, 0, -1, 0, 0, 0, 0, 1, 0, 0, 2, -3, 1, 1], abs=1e-9)
+        # yaw 90 deg, pitch -90 deg: f = (0, 0, -1), up = (0, 1, 0) -> s = (1, 0, 0), u = (0, 1, 0):
+        # rows [1 0 0 -1], [0 1 0 -2], [0 0 1 -3]: straight down, the image's up along +y
         down = view_matrix(eye, math.pi / 2, -math.pi / 2, w.client)
-        want = p.computeViewMatrix([1.0, 2.0, 3.0], [1.0, 2.0, 2.0], [0.0, 1.0, 0.0], physicsClientId=w.client)
-        assert down == pytest.approx(list(want), abs=1e-9)
+        assert down == pytest.approx([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, -1, -2, -3, 1], abs=1e-9)
+        # a point 5 m ahead of the level camera lands on its optical axis at camera z = -5
+        m = np.array(got).reshape(4, 4).T
+        assert m @ np.array([6.0, 2.0, 3.0, 1.0]) == pytest.approx([0, 0, -5, 1], abs=1e-9)
     finally:
         w.close()
 

@@ -75,8 +75,9 @@ def test_the_sim_source_yields_n_frames_per_step_on_the_env_clock_and_hovers_wit
     assert frames[0].depth_m.shape == (72, 128) and frames[0].rgb.shape == (72, 128, 3)
     assert frames[0].seg.dtype == np.int32
     end = events[-1]
-    assert isinstance(end, EpisodeEnd) and end.length == 2 and end.outcome in ("success", "truncated", "lost",
-                                                                                "collision", "out_of_bounds")
+    # hovering 2 steps keeps the car (driving away at 1.5 m/s from 8.75 m) in view: 2 visible steps = success,
+    # which wins over the time limit reached on the same step
+    assert isinstance(end, EpisodeEnd) and (end.length, end.outcome, end.success) == (2, "success", True)
     assert source.missing_commands == 2
 
 
@@ -91,6 +92,14 @@ def test_ldvrl_run_flies_the_simulator_by_default(tmp_path):
     res = CliRunner().invoke(app, ["--model", str(model), "--episodes", "1", "--json", "--no-progress"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    assert out["episodes"] == 1 and out["outcomes_from"] == "closed_loop"
-    assert out["success_rate"] in (0.0, 1.0) and out["agreement"] is None
+    assert out["episodes"] == 1 and out["outcomes_from"] == "closed_loop" and out["config"]["seeds"] == [0]
+    # the same episode as the toolkit's runner on evaluation seed 0's first env seed
+    policy = OnnxPolicy(model)
+    env = TrackingEnv(EnvConfig(), obs_mode="depth")
+    try:
+        reference = run_episode(env, ObservationPolicy(policy, policy.spec), eval_env_seed(0, 0))
+    finally:
+        env.close()
+    assert out["outcomes"] == {reference["outcome"]: 1} and out["mean_length"] == reference["length"]
+    assert out["success_rate"] == float(reference["success"]) and out["agreement"] is None
     assert out["decisions"] == out["mean_length"] == out["stages"]["total"]["n"]
