@@ -193,6 +193,26 @@ def test_moves_are_in_the_body_frame_not_the_world_frame(env, action, world_step
     assert moved["uav_yaw"] == pytest.approx(-math.pi / 8)  # a move does not turn
 
 
+def test_frames_are_captured_every_0_1_s_through_the_action_oldest_first():
+    """The nearest target pixel is the car's rear face, whose planar depth is its x-distance from the camera:
+    the target's centre is ``gap`` ahead of the UAV, its rear 1.1 m behind that and the camera 0.4 m ahead of
+    the UAV (radius 0.35 + 0.05), so depth = gap - 1.5 m. Frame k (1..5) is captured k x 0.1 s into the step."""
+    e = TrackingEnv(obs_mode="full", **QUICK)
+    try:
+        def rear_depths(obs):
+            return [float(d[s == e.target_id].min()) for d, s in zip(obs["depth_frames"], obs["seg_frames"],
+                                                                      strict=True)]
+
+        obs, _ = e.reset(seed=0)
+        # the reset hover: gap = 8 + 0.15 k (the car drives 1.5 m/s) -> 6.65, 6.80, 6.95, 7.10, 7.25
+        assert rear_depths(obs) == pytest.approx([6.65, 6.8, 6.95, 7.1, 7.25], abs=2e-3)
+        obs, *_ = e.step(int(Action.MOVE_FORWARD))
+        # 2 m/s forward against the car's 1.5: the gap closes 0.05 m a frame from 8.75 -> 7.20 ... 7.00
+        assert rear_depths(obs) == pytest.approx([7.2, 7.15, 7.1, 7.05, 7.0], abs=2e-3)
+    finally:
+        e.close()
+
+
 def test_velocity_lag_slows_the_response():
     e = TrackingEnv(n_obstacles=0, random_start=False, velocity_time_constant_s=0.7)
     try:
