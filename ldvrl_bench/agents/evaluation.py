@@ -192,12 +192,12 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     all_records: list[dict[str, Any]] = []
     per_source = []
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(sources) * len(env_seeds), desc="evaluate", unit="ep", dynamic_ncols=True)
     for name, build in sources:
         e, pol = build()
+        if progress and bar is None:  # after the first build: a bad override fails before any bar is drawn
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(sources) * len(env_seeds), desc="evaluate", unit="ep", dynamic_ncols=True)
         recs = []
         try:
             for s in env_seeds:

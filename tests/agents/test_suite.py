@@ -1,0 +1,162 @@
+"""The generalisation suite: every condition builds and flies, seed sets are disjoint, tables are exact,
+``evaluate --suite`` and ``evaluate --env-set`` through the CLI."""
+
+import csv
+import io
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ldvrl_bench.agents.evaluation import apply_env_overrides, baseline_source, model_source
+from ldvrl_bench.agents.suite import (CONDITIONS, SEED_SETS, SELECTION_SEEDS, SUITES, suite_conditions, suite_csv,
+                                      suite_env_seeds, suite_markdown)
+from ldvrl_bench.cli import app
+from ldvrl_bench.sim import EnvConfig
+from ldvrl_runtime.paths import shipped_file
+from ldvrl_runtime.seeds import eval_env_seeds
+
+runner = CliRunner(env={"COLUMNS": "250"})
+REQUIRED = {"as-trained", "new-worlds", "mirrored", "speed-1.0", "speed-2.0", "speed-2.5", "speed-change",
+            "obstacles-x2", "near-path", "on-path", "stereo-depth", "box-noise", "frame-drop", "action-latency"}
+
+
+def one_line_error(res) -> str:
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.output
+    return lines[0]
+
+
+def test_the_suite_has_every_condition_the_issue_names():
+    assert REQUIRED <= set(CONDITIONS)
+    assert set(SUITES["generalisation"][0]) == set(CONDITIONS) and SUITES["generalisation"][1] >= 50
+    assert CONDITIONS["as-trained"].env_overrides == {} and CONDITIONS["as-trained"].wrappers == ()
+    with pytest.raises(ValueError, match="unknown suite 'full'.*generalisation"):
+        suite_conditions("full")
+
+
+@pytest.mark.parametrize("name", sorted(CONDITIONS))
+def test_each_condition_builds_and_runs_one_step(name):
+    cond = CONDITIONS[name]
+    kwargs = apply_env_overrides("uav", {}, cond.env_overrides)
+    env, pol = baseline_source("servo", "uav", kwargs, "depth", 0, cond.wrappers)
+    try:
+        cfg = env.unwrapped.config
+        for k, v in cond.env_overrides.items():
+            assert getattr(cfg, k) == v
+        obs, _ = env.reset(seed=suite_env_seeds("test", 1)[0])
+        obs, r, term, trunc, info = env.step(pol(obs))
+        assert info["step"] == 1 and -1.0 <= r <= 1.0
+    finally:
+        env.close()
+
+
+def test_seed_sets_are_disjoint_from_training_selection_and_each_other():
+    n = 5_000
+    test, val = set(suite_env_seeds("test", n)), set(suite_env_seeds("validation", n))
+    selection = set(eval_env_seeds(SELECTION_SEEDS, n))
+    assert len(test) == len(val) == n
+    assert not test & val and not test & selection and not val & selection
+    assert all(s % 2 == 1 for s in test | val)  # training env seeds are all even
+    assert SEED_SETS == {"validation": (100,), "test": (200,)}
+    # by hand: eval_env_seed(200, 0) = 2 * 200 * 1_000_003 + 1
+    assert suite_env_seeds("test", 2) == [400_001_201, 400_001_203]
+    with pytest.raises(ValueError, match="unknown seed set 'train'"):
+        suite_env_seeds("train", 1)
+
+
+def test_env_overrides_are_type_checked_by_name():
+    assert apply_env_overrides("uav", {"n_obstacles": 10}, {"target_speed_mps": 2})["target_speed_mps"] == 2.0
+    with pytest.raises(ValueError, match="EnvConfig.n_obstacles must be an integer, got .many."):
+        apply_env_overrides("uav", {}, {"n_obstacles": "many"})
+    with pytest.raises(ValueError, match="unknown field 'speed'.*target_speed_mps"):
+        apply_env_overrides("uav", {}, {"speed": 2.0})
+    out = apply_env_overrides("uav", {}, {"reward.variant": "paper-normalised"})
+    assert EnvConfig.from_dict(out).reward.variant == "paper-normalised"
+    with pytest.raises(ValueError, match="mirror_path"):  # the whole config's own checks run too
+        apply_env_overrides("uav", {}, {"mirror_path": "sometimes"})
+
+
+def test_env_overrides_apply_on_top_of_a_runs_own_config():
+    model = shipped_file("dqn-depth-stack.pt")
+    rec = json.loads(model.with_suffix(".json").read_text())
+    env, _ = model_source(model, {"target_speed_mps": 2.5, "n_obstacles": 3}, (("action_latency", {}),))
+    try:
+        cfg = env.unwrapped.config
+        assert cfg.target_speed_mps == 2.5 and cfg.n_obstacles == 3
+        recorded = rec.get("env_config") or EnvConfig().to_dict()
+        assert cfg.max_steps == recorded.get("max_steps", 100)
+        assert type(env).__name__ == "ActionLatency"
+    finally:
+        env.close()
+
+
+def _fake_result():
+    def summary(succ, lo, hi):
+        s = {"episodes": 4, "outcomes": {}}
+        for m in ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate"):
+            s[m], s[f"{m}_ci95"] = 0.0, [0.0, 0.0]
+        s["success_rate"], s["success_rate_ci95"] = succ, [lo, hi]
+        return s
+
+    return {"suite": "smoke", "split": "test", "seeds": [200], "episodes": 4, "policies": ["servo", "random"],
+            "conditions": [{"name": "as-trained"}, {"name": "box-noise"}],
+            "cells": [{"policy": "servo", "condition": "as-trained", "summary": summary(1.0, 1.0, 1.0)},
+                      {"policy": "servo", "condition": "box-noise", "summary": summary(0.75, 0.25, 1.0)},
+                      {"policy": "random", "condition": "as-trained", "summary": summary(0.0, 0.0, 0.0)}]}
+
+
+def test_markdown_and_csv_tables_are_exact():
+    md = suite_markdown(_fake_result())
+    assert "| as-trained | 1.00 [1.00, 1.00] | 0.00 [0.00, 0.00] |" in md
+    assert "| box-noise | 0.75 [0.25, 1.00] | - |" in md  # a missing cell is a dash, not a crash
+    rows = list(csv.DictReader(io.StringIO(suite_csv(_fake_result()))))
+    assert len(rows) == 3 and rows[1]["condition"] == "box-noise"
+    assert (rows[1]["success_rate"], rows[1]["success_rate_ci_lo"], rows[1]["success_rate_ci_hi"]) == \
+        ("0.7500", "0.2500", "1.0000")
+
+
+def test_suite_through_the_cli_writes_tables_and_resumes(tmp_path):
+    out = tmp_path / "suite"
+    args = ["evaluate", "--suite", "smoke", "--policy", "servo", "--episodes", "1", "--n-boot", "100",
+            "--out", str(out)]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    for name in ("suite.md", "suite.csv", "suite.png", "suite.json"):
+        assert (out / name).is_file()
+    rows = list(csv.DictReader((out / "suite.csv").open()))
+    assert [r["condition"] for r in rows] == list(SUITES["smoke"][0]) and all(r["episodes"] == "1" for r in rows)
+    rec = json.loads((out / "suite.json").read_text())
+    assert rec["config"]["split"] == "test" and rec["config"]["seeds"] == [200]
+    assert [e["env_seed"] for e in rec["results"]["cells"][0]["episodes"]] == suite_env_seeds("test", 1)
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0 and again.output.count("done before, kept") == len(rows)
+    assert np.array_equal(np.frombuffer((out / "suite.png").read_bytes()[:8], np.uint8),
+                          np.frombuffer(b"\x89PNG\r\n\x1a\n", np.uint8))
+
+
+def test_suite_cli_refuses_bad_requests_in_one_line(tmp_path):
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--suite", "nope", "--policy", "servo"]))
+    assert "unknown suite 'nope'" in msg
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--suite", "smoke", "--policy", "servo", "--seeds", "3"]))
+    assert "--seeds does not apply with --suite" in msg
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--suite", "smoke", "--policy", "servo",
+                                             "--split", "train"]))
+    assert "--split must be one of" in msg
+    (tmp_path / "mine.txt").write_text("keep me")
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--suite", "smoke", "--policy", "servo",
+                                             "--out", str(tmp_path)]))
+    assert "non-empty folder" in msg and (tmp_path / "mine.txt").read_text() == "keep me"
+
+
+def test_env_set_on_a_run_through_the_cli():
+    model = str(shipped_file("dqn-depth-stack.pt"))
+    res = runner.invoke(app, ["evaluate", "--run", model, "--episodes", "1", "--n-boot", "100", "--no-progress",
+                              "--env-set", "n_obstacles=0", "--env-set", "target_speed_mps=2.0", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output[res.output.index("{"):])
+    assert out["config"]["env_overrides"] == {"n_obstacles": 0, "target_speed_mps": 2.0}
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--run", model, "--env-set", "n_obstacles=lots"]))
+    assert "EnvConfig.n_obstacles" in msg and "lots" in msg
