@@ -10,8 +10,16 @@ import pytest
 from typer.testing import CliRunner
 
 from ldvrl_bench.agents.evaluation import apply_env_overrides, baseline_source, model_source
-from ldvrl_bench.agents.suite import (CONDITIONS, SEED_SETS, SELECTION_SEEDS, SUITES, suite_conditions, suite_csv,
-                                      suite_env_seeds, suite_markdown)
+from ldvrl_bench.agents.suite import (
+    CONDITIONS,
+    SEED_SETS,
+    SELECTION_SEEDS,
+    SUITES,
+    suite_conditions,
+    suite_csv,
+    suite_env_seeds,
+    suite_markdown,
+)
 from ldvrl_bench.cli import app
 from ldvrl_bench.sim import EnvConfig
 from ldvrl_runtime.paths import shipped_file

@@ -53,7 +53,7 @@ def test_the_target_speed_changes_after_the_stated_step():
         pos = [info["target_position"]]
         for _ in range(4):  # on the first 50 m leg throughout: straight-line steps are arc lengths
             pos.append(env.step(int(Action.HOVER))[4]["target_position"])
-        moved = [float(np.linalg.norm(b - a)) for a, b in zip(pos, pos[1:])]
+        moved = [float(np.linalg.norm(b - a)) for a, b in zip(pos, pos[1:], strict=False)]
         assert moved == pytest.approx([0.5, 0.5, 1.0, 1.0])  # 0.5 s steps at 1 m/s, then at 2 m/s
         _, info = env.reset(seed=1)  # a new episode starts at the configured speed again
         p0 = info["target_position"]
