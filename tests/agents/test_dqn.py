@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from table_networks import TableQ, hand_batch
 
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig, dqn_targets, linear_epsilon
@@ -210,3 +212,21 @@ def test_greedy_action_ties_go_to_the_lowest_id():
     assert agent.act(o, np.random.default_rng(0), 0.0) == (1, 1)
     frames, bbox = np.zeros((2, 32, 32), np.float32), np.zeros(4, np.float32)
     assert agent.as_policy().act(frames, bbox) == 1
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31 - 1), batch=st.integers(1, 6), n_actions=st.integers(2, 8))
+def test_double_targets_never_exceed_plain_ones_and_equal_them_when_the_nets_agree(seed, batch, n_actions):
+    """Q'(s', argmax_a Q(s', a)) <= max_a Q'(s', a) always (the over-estimation Double DQN removes); with Q = Q' the
+    two targets are the same; a terminal s' gives y = r in both."""
+    rng = np.random.default_rng(seed)
+    r = torch.tensor(rng.normal(size=batch), dtype=torch.float32)
+    done = torch.tensor(rng.integers(0, 2, batch), dtype=torch.float32)
+    q_target = torch.tensor(rng.normal(size=(batch, n_actions)), dtype=torch.float32)
+    q_online = torch.tensor(rng.normal(size=(batch, n_actions)), dtype=torch.float32)
+    plain = dqn_targets(r, done, q_target, 0.9)
+    double = dqn_targets(r, done, q_target, 0.9, next_q_online=q_online)
+    assert bool(torch.all(double <= plain + 1e-6))
+    torch.testing.assert_close(dqn_targets(r, done, q_target, 0.9, next_q_online=q_target.clone()), plain)
+    torch.testing.assert_close(plain[done == 1], r[done == 1])
+    torch.testing.assert_close(double[done == 1], r[done == 1])
