@@ -2,9 +2,11 @@
 
 Runs are grouped by their exact configuration (algo, input, every agent setting; labelled by preset,
 encoder and input, plus a short hash when two groups share a label); each curve is the mean over the group's seeds of
-the per-run moving average (``window`` episodes, the paper's "average" per epoch), with a 95%
-confidence band over seeds (Student-t; no band for a single seed). PNGs are written with matplotlib's
-Agg backend, plus ``curves_summary.csv`` / ``.md`` tables.
+the per-run moving average (``window`` episodes, the paper's "average" per epoch), drawn beside each
+seed's own curve (thin lines) with a 95% band over seeds: the percentile bootstrap of the mean over
+seeds (resampling whole seeds), which, unlike a Student-t band over 3 seeds, never leaves the range
+the curves can take (an episode length of 1-50 stays inside 1-50). No band for a single seed. PNGs are
+written with matplotlib's Agg backend, plus ``curves_summary.csv`` / ``.md`` tables.
 """
 
 from __future__ import annotations
@@ -21,18 +23,6 @@ import numpy as np
 
 from ldvrl_runtime.fileio import atomic_open, write_text_atomic
 from ldvrl_runtime.provenance import read_json_key
-
-# two-sided 95% Student-t critical values, by degrees of freedom
-_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
-        10: 2.228, 12: 2.179, 15: 2.131, 20: 2.086, 30: 2.042}
-
-
-def t95(df: int) -> float:
-    """Two-sided 95% t critical value (conservative: the nearest tabulated df at or below ``df``)."""
-    if df < 1:
-        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
-    keys = [k for k in sorted(_T95) if k <= df]
-    return _T95[keys[-1]] if df <= 30 else 1.96
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
@@ -73,15 +63,23 @@ def group_label(run: dict[str, Any]) -> str:
     return f"{run['algo'].upper()} ({run['preset']}, {run['encoder']}, {run['input']})"
 
 
-def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and 95% t-band over runs (curves cut to the shortest)."""
+def band(curves: list[np.ndarray], n_boot: int = 2_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over runs and its 95% percentile-bootstrap band (curves cut to the shortest).
+
+    Whole runs (seeds) are resampled with replacement, ``n_boot`` times from ``seed``; each resample's
+    mean curve is a mean of real curves, so the band lies between the lowest and the highest curve at
+    every epoch, inside the range the metric can take. With 3 seeds it is a rough band (27 distinct
+    resamples): the thin per-seed curves drawn beside it show the spread itself.
+    """
     n = min(len(c) for c in curves)
     m = np.stack([c[:n] for c in curves])
     mean = m.mean(axis=0)
     if len(curves) < 2:
         return mean, mean, mean
-    half = t95(len(curves) - 1) * m.std(axis=0, ddof=1) / np.sqrt(len(curves))
-    return mean, mean - half, mean + half
+    rng = np.random.default_rng(seed)
+    means = m[rng.integers(0, len(curves), size=(n_boot, len(curves)))].mean(axis=1)  # (n_boot, n)
+    lo, hi = np.percentile(means, [2.5, 97.5], axis=0)
+    return mean, lo, hi
 
 
 def plot_runs(run_dirs: list[str | os.PathLike[str]], out_dir: str | os.PathLike[str],
@@ -121,11 +119,14 @@ def plot_runs(run_dirs: list[str | os.PathLike[str]], out_dir: str | os.PathLike
     titles = {"length": "Average episode length", "return": "Average return"}
 
     def draw(ax: Any, label: str, members: list[dict[str, Any]], metric: str) -> None:
-        mean, lo, hi = band([moving_average(r[metric], window) for r in members])
+        curves = [moving_average(r[metric], window) for r in members]
+        mean, lo, hi = band(curves)
         x = np.arange(1, len(mean) + 1)
-        line = ax.plot(x, mean, label=f"{label}, {len(members)} seed(s)")[0]
+        line = ax.plot(x, mean, lw=1.8, label=f"{label}, {len(members)} seed(s): mean, seeds, 95% bootstrap")[0]
         if len(members) > 1:
-            ax.fill_between(x, lo, hi, alpha=0.25, color=line.get_color())
+            for c in curves:  # each seed thinly, beside the mean
+                ax.plot(np.arange(1, len(c) + 1), c, lw=0.6, alpha=0.45, color=line.get_color())
+            ax.fill_between(x, lo, hi, alpha=0.2, color=line.get_color())
 
     for (algo, metric), num in fig_numbers.items():
         members_by_label = {k: v for k, v in groups.items() if v[0]["algo"] == algo}

@@ -7,7 +7,7 @@ import pytest
 from ldvrl_bench.agents.dqn import DQNConfig
 from ldvrl_bench.agents.evaluation import evaluate, summarize
 from ldvrl_bench.agents.networks import NetworkConfig
-from ldvrl_bench.agents.plotting import band, moving_average, plot_runs, t95
+from ldvrl_bench.agents.plotting import band, moving_average, plot_runs
 from ldvrl_bench.agents.training import RunConfig, train
 
 TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 20, "success_steps": 15}
@@ -107,8 +107,14 @@ def test_curve_helpers():
     np.testing.assert_allclose(moving_average(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
     mean, lo, hi = band([np.array([1.0, 2.0]), np.array([3.0, 4.0, 9.0])])
     np.testing.assert_allclose(mean, [2.0, 3.0])
-    assert np.all(lo < mean) and np.all(hi > mean)
-    assert t95(2) == pytest.approx(4.303) and t95(100) == 1.96
+    # two seeds: resample means are 1, 2 or 3 at epoch 1 (2, 3 or 4 at epoch 2); the 2.5/97.5 percentiles
+    # are the extremes, i.e. the band spans the two curves exactly
+    np.testing.assert_allclose(lo, [1.0, 2.0])
+    np.testing.assert_allclose(hi, [3.0, 4.0])
+    # 3 seeds of episode lengths at the bounds 1 and 50: a t-band would reach -8..75; this one stays in 1..50
+    curves = [np.full(4, 1.0), np.full(4, 50.0), np.full(4, 50.0)]
+    _, lo, hi = band(curves)
+    assert np.all(lo >= 1.0) and np.all(hi <= 50.0) and np.all(lo < hi)
 
 
 def test_runtime_policies_evaluate_like_their_run(tmp_path):
