@@ -27,7 +27,8 @@ from typing import Any
 
 from ldvrl_runtime.seeds import eval_env_seeds
 
-__all__ = ["CONDITIONS", "SEED_SETS", "SUITES", "Condition", "run_suite", "suite_conditions", "write_report"]
+__all__ = ["CONDITIONS", "SEED_SETS", "SUITES", "TRAINING_PRESETS", "Condition", "run_suite", "suite_conditions",
+           "training_preset", "write_report"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,26 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,)}
 #: Evaluation seeds that selected the shipped model (docs/agents.md): never a suite seed.
 SELECTION_SEEDS = (0, 1)
+
+
+#: Training presets over the suite's axes (``ldvrl-bench train --env-preset NAME``; docs/generalisation.md):
+#: ``env_kwargs`` (EnvConfig fields, under any ``--env-set``) and ``wrappers`` (sensor noise in training).
+#: "domain-random": a new world every episode, either path direction, target speeds uniform in
+#: 1.0-2.5 m/s (1.75 +- 43%), stereo depth noise and holes, box jitter and misses, 5% dropped frames.
+#: No action latency (a constant delay is a different task, not noise) and the default 40 obstacles.
+TRAINING_PRESETS: dict[str, dict[str, Any]] = {
+    "domain-random": {
+        "env_kwargs": {"world_seed": None, "mirror_path": "random", "target_speed_mps": 1.75, "speed_jitter": 0.43},
+        "wrappers": (("stereo_depth", {}), ("box_noise", {}), ("frame_drop", {"drop_prob": 0.05})),
+    },
+}
+
+
+def training_preset(name: str) -> dict[str, Any]:
+    """The env kwargs and wrappers of training preset ``name``; ValueError naming the valid ones."""
+    if name not in TRAINING_PRESETS:
+        raise ValueError(f"unknown env preset {name!r}: choose one of {sorted(TRAINING_PRESETS)}")
+    return TRAINING_PRESETS[name]
 
 
 def suite_conditions(name: str) -> tuple[list[Condition], int]:

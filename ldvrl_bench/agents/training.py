@@ -75,6 +75,8 @@ class RunConfig:
     """a Gymnasium id (ldvrl/UAVTracking-v0, ldvrl/ToyTracking-v0) or its short name "uav" / "toy"."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """EnvConfig fields (tracking env) or ToyTrackingEnv arguments (toy task)"""
+    wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()
+    """sensor wrappers around the training env, innermost first (``sim.wrappers``: domain randomisation)"""
     input_kind: str = "depth"
     """network input: "depth" or "rgb" frames"""
     checkpoint_every: int = 25
@@ -418,6 +420,10 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
     # a resumed run continues in the env it started in (its full recorded config, not today's defaults)
     env = env_fn() if env_fn is not None else make_env(rc.env, saved["env"] if saved else rc.env_kwargs,
                                                        rc.input_kind)
+    if rc.wrappers:
+        from ldvrl_bench.sim.wrappers import wrap
+
+        env = wrap(env, rc.wrappers)
     spec = frame_spec_for(env, rc.input_kind)
     agent = make_agent(rc.algo, agent_config, spec)
     replay = ReplayBuffer(agent_config.buffer_size, spec, action_shape=agent.action_shape)

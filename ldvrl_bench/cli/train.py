@@ -79,6 +79,8 @@ def train(
     env: str | None = typer.Option(None, help="uav (ldvrl/UAVTracking-v0, default) or toy (ldvrl/ToyTracking-v0), "
                                               "or a Gymnasium id."),
     env_set: list[str] = typer.Option([], "--env-set", help="Env config field, KEY=VALUE (repeatable)."),
+    env_preset: str | None = typer.Option(None, "--env-preset", help="Training env preset: domain-random (new "
+                                          "worlds, both paths, 1.0-2.5 m/s, sensor noise; docs/generalisation.md)."),
     agent_set: list[str] = typer.Option([], "--set", help="Agent config field, KEY=VALUE or network.KEY=VALUE "
                                                           "(repeatable), e.g. --set learning_rate=1e-4."),
     precision: str | None = typer.Option(None, help="Override the preset's update precision: fp32 or bf16."),
@@ -102,7 +104,8 @@ def train(
     cfg: AgentConfig
     if resume:
         given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
-                 "--env": env, "--env-set": env_set or None, "--set": agent_set or None, "--precision": precision,
+                 "--env": env, "--env-set": env_set or None, "--env-preset": env_preset,
+                 "--set": agent_set or None, "--precision": precision,
                  "--checkpoint-every": checkpoint_every, "--threads": threads, "--tensorboard": tensorboard,
                  "--force": force or None}
         conflicts = [k for k, v in given.items() if v is not None]
@@ -127,8 +130,14 @@ def train(
         if precision is not None:
             overrides["precision"] = precision
         cfg = apply_agent_overrides(cfg, overrides)
+        env_kwargs, wrappers = parse_assignments(env_set, "--env-set"), ()
+        if env_preset is not None:
+            from ldvrl_bench.agents.suite import training_preset
+
+            chosen = training_preset(env_preset)
+            env_kwargs, wrappers = {**chosen["env_kwargs"], **env_kwargs}, chosen["wrappers"]
         rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed or 0, env=env or "uav",
-                       env_kwargs=parse_assignments(env_set, "--env-set"), input_kind=input_kind or "depth",
+                       env_kwargs=env_kwargs, wrappers=wrappers, input_kind=input_kind or "depth",
                        checkpoint_every=checkpoint_every or 25, torch_threads=threads or 1,
                        tensorboard=True if tensorboard is None else tensorboard)
     res = run_training(rc, cfg, out, resume=resume, progress=progress)

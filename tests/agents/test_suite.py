@@ -168,3 +168,25 @@ def test_env_set_on_a_run_through_the_cli():
     assert out["config"]["env_overrides"] == {"n_obstacles": 0, "target_speed_mps": 2.0}
     msg = one_line_error(runner.invoke(app, ["evaluate", "--run", model, "--env-set", "n_obstacles=lots"]))
     assert "EnvConfig.n_obstacles" in msg and "lots" in msg
+
+
+def test_domain_random_preset_trains_two_episodes(tmp_path):
+    from ldvrl_bench.agents.suite import TRAINING_PRESETS
+
+    preset = TRAINING_PRESETS["domain-random"]
+    assert preset["env_kwargs"]["world_seed"] is None and preset["env_kwargs"]["mirror_path"] == "random"
+    lo = preset["env_kwargs"]["target_speed_mps"] * (1 - preset["env_kwargs"]["speed_jitter"])
+    hi = preset["env_kwargs"]["target_speed_mps"] * (1 + preset["env_kwargs"]["speed_jitter"])
+    assert lo <= 1.0 and hi >= 2.5  # the suite's speeds are inside the training range
+    out = tmp_path / "dr"
+    res = runner.invoke(app, ["train", "--preset", "tuned", "--env-preset", "domain-random", "--episodes", "2",
+                              "--env-set", "max_steps=8", "--env-set", "success_steps=4",
+                              "--set", "learning_starts=16", "--set", "batch_size=4", "--no-tensorboard",
+                              "--no-progress", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rec = json.loads((out / "config.json").read_text())["config"]
+    assert rec["run"]["wrappers"] == [[n, kw] for n, kw in preset["wrappers"]]
+    assert rec["env"]["world_seed"] is None and rec["env"]["max_steps"] == 8  # --env-set over the preset
+    assert (out / "model.pt").is_file()
+    msg = one_line_error(runner.invoke(app, ["train", "--env-preset", "chaos", "--out", str(tmp_path / "x")]))
+    assert "unknown env preset 'chaos'" in msg
