@@ -73,8 +73,8 @@ BUGS: tuple[PlantedBug, ...] = (
     PlantedBug(
         "center_band_ge", "the centre-band edge moved from `>` to `>=`",
         "ldvrl_bench/sim/reward.py",
-        "    if x1 > lo and x2 < hi:\n        return 1.0 / (1.0 + d / cfg.center_distance_scale_px)",
-        "    if x1 >= lo and x2 < hi:\n        return 1.0 / (1.0 + d / cfg.center_distance_scale_px)",
+        "centred = x1 > lo and x2 < hi",
+        "centred = x1 >= lo and x2 < hi",
         ("tests/sim/test_reward.py",)),
     PlantedBug(
         "lost_one_step_late", "the target counted lost one step late",
