@@ -471,6 +471,11 @@ def test_step_after_close_is_a_clear_error_and_reset_reopens(env):
 
 @pytest.mark.slow
 def test_make_refuses_more_obstacles_than_the_area_holds():
-    with pytest.raises(ValueError, match=r"^n_obstacles=5000 does not fit: the 115 x 100 m area held (\d+) obstacles "
-                                         r"\(world seed 0, obstacle_clearance_m 3\)"):
-        gym.make(ldvrl_bench.ENV_ID, n_obstacles=5000)
+    """Refused at make(), not at the first reset. A small area: the refusal costs the placement's stall (20,000
+    failed draws) plus one draw per obstacle placed, so 104 placed here cost ~3 s where the default area's
+    ~450 cost ~9 s (shared machine); the message is the same rule (tests/sim/test_geometry.py checks that
+    the count it names is exact)."""
+    with pytest.raises(ValueError, match=r"^n_obstacles=1000 does not fit: the 40 x 40 m area held 104 obstacles "
+                                         r"\(world seed 0, obstacle_clearance_m 1\) before placement stalled; "
+                                         r"ask for at most 104$"):
+        gym.make(ldvrl_bench.ENV_ID, n_obstacles=1000, area_m=(40.0, 40.0), path_scale=0.3, obstacle_clearance_m=1.0)
