@@ -60,7 +60,8 @@ def test_obstacles_never_on_the_path():
     w = World((115.0, 100.0), path, n_obstacles=40, clearance=3.0, seed=7)
     try:
         assert len(w.obstacles) == 40
-        assert len({o.kind for o in w.obstacles}) >= 3
+        kinds = [o.kind for o in w.obstacles]  # the kinds cycle box, cylinder, sphere, tree: 10 of each in 40
+        assert {k: kinds.count(k) for k in set(kinds)} == {"box": 10, "cylinder": 10, "sphere": 10, "tree": 10}
         for o in w.obstacles:
             assert path.distance_to(np.array([o.x, o.y])) >= o.radius + 3.0 - 1e-9
     finally:
