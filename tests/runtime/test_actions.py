@@ -62,7 +62,8 @@ def test_anything_else_is_a_value_error_naming_the_range(bad):
 
 
 @pytest.mark.parametrize(("field", "value"), [("horizontal_mps", 0.0), ("vertical_mps", -1.0),
-                                              ("yaw_rate_dps", float("inf")), ("horizontal_mps", float("nan"))])
+                                              ("yaw_rate_dps", float("inf")), ("horizontal_mps", float("nan")),
+                                              ("vertical_mps", "1")])
 def test_speeds_must_be_positive_and_finite(field, value):
     with pytest.raises(ValueError, match=rf"^ActionSpeeds\.{field} must be a positive finite number, got "):
         ActionSpeeds(**{field: value})

@@ -153,6 +153,12 @@ def test_normalize_rgb_is_frame_major_channels_over_255():
     np.testing.assert_allclose(out[:, 0, 0], [0.2, 0.4, 1.0, 0.0, 1.0, 0.0], rtol=1e-6)
     with pytest.raises(ValueError, match=r"rgb frames must be uint8 \(\.\.\., n, H, W, 3\), got float32"):
         normalize_rgb(rgb.astype(np.float32))
+    with pytest.raises(ValueError, match=r"got uint8 \(2, 3, 4, 4\)"):  # RGBA is not RGB
+        normalize_rgb(np.zeros((2, 3, 4, 4), np.uint8))
+    with pytest.raises(ValueError, match=r"got uint8 \(3, 4, 3\)"):  # one frame needs its frame axis
+        normalize_rgb(np.zeros((3, 4, 3), np.uint8))
+    # a batch keeps its leading axis: (B, n, H, W, 3) -> (B, n*3, H, W)
+    assert normalize_rgb(np.zeros((5, 2, 3, 4, 3), np.uint8)).shape == (5, 6, 3, 4)
 
 
 # --------------------------------------------------------------------------------- observations and spec
@@ -174,6 +180,7 @@ def test_frame_spec_channels_and_validation():
     assert FrameSpec().to_dict() == {"width": 128, "height": 72, "n_frames": 5, "max_depth_m": 20.0,
                                      "input_kind": "depth"}
     assert FrameSpec(n_frames=4).channels == 4 and FrameSpec(n_frames=4, input_kind="rgb").channels == 12
+    assert FrameSpec(width=1, height=1, n_frames=1, max_depth_m=1e-3).channels == 1  # every minimum is valid
     for field, value in (("width", 0), ("height", 2.5), ("n_frames", True)):
         with pytest.raises(ValueError, match=rf"^FrameSpec\.{field} must be an integer >= 1, got {value!r}$"):
             FrameSpec(**{field: value})
@@ -202,6 +209,9 @@ def test_frame_buffer_pads_with_the_oldest_frame_and_keeps_the_newest_n():
     assert buf.newest.tolist() == [6, 6]
     buf.repeat_newest(2)
     assert buf.stack()[:, 0].tolist() == [4, 5, 6, 6, 6]
+    buf.push(np.array([7.0, 7.0]))
+    buf.repeat_newest()  # once by default
+    assert buf.stack()[:, 0].tolist() == [6, 6, 6, 7, 7]
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         buf.push(np.zeros(3))
     buf.clear()
@@ -223,6 +233,10 @@ def test_frame_buffer_stack_has_the_declared_dtype_and_copies_what_it_is_given()
     assert buf.newest[0, 0] == 1.0
     with pytest.raises(ValueError, match="n must be an integer >= 1, got 0"):
         FrameBuffer(0, (1,))
+    one = FrameBuffer(1, (1,))  # n = 1 is valid: the stack is the newest frame alone
+    one.push(np.array([1.0]))
+    one.push(np.array([2.0]))
+    assert one.stack().tolist() == [[2.0]] and one.full
 
 
 @PROPERTY
