@@ -130,12 +130,17 @@ def train(
         if precision is not None:
             overrides["precision"] = precision
         cfg = apply_agent_overrides(cfg, overrides)
-        env_kwargs, wrappers = parse_assignments(env_set, "--env-set"), ()
+        from ldvrl_bench.agents.evaluation import apply_env_overrides
+
+        env_kwargs: dict[str, Any] = {}
+        wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()
         if env_preset is not None:
             from ldvrl_bench.agents.suite import training_preset
 
             chosen = training_preset(env_preset)
-            env_kwargs, wrappers = {**chosen["env_kwargs"], **env_kwargs}, chosen["wrappers"]
+            env_kwargs, wrappers = dict(chosen["env_kwargs"]), chosen["wrappers"]
+        # the one --env-set rule (evaluate's too): type-checked by field, reward.FIELD / speeds.FIELD nested
+        env_kwargs = apply_env_overrides(env or "uav", env_kwargs, parse_assignments(env_set, "--env-set"))
         rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed or 0, env=env or "uav",
                        env_kwargs=env_kwargs, wrappers=wrappers, input_kind=input_kind or "depth",
                        checkpoint_every=checkpoint_every or 25, torch_threads=threads or 1,
