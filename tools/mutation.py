@@ -40,6 +40,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import tomllib
 
@@ -102,18 +103,18 @@ def default_stage() -> Path:
 
 
 # --------------------------------------------------------------------------- staging
-def mutmut_config() -> dict[str, object]:
+def mutmut_config() -> dict[str, Any]:
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["mutmut"]
     return dict(cfg)
 
 
-def staged_config(cfg: dict[str, object]) -> dict[str, object]:
+def staged_config(cfg: dict[str, Any]) -> dict[str, Any]:
     """The [tool.mutmut] table for the staged layout: paths moved, test globs expanded, missing ones named."""
     out = dict(cfg)
-    out["source_paths"] = [staged(p) for p in cfg["source_paths"]]  # type: ignore[union-attr]
-    out["only_mutate"] = [staged(p) for p in cfg["only_mutate"]]  # type: ignore[union-attr]
+    out["source_paths"] = [staged(p) for p in cfg["source_paths"]]
+    out["only_mutate"] = [staged(p) for p in cfg["only_mutate"]]
     selection: list[str] = []
-    for entry in cfg["pytest_add_cli_args_test_selection"]:  # type: ignore[union-attr]
+    for entry in cfg["pytest_add_cli_args_test_selection"]:
         if entry.startswith("-"):
             selection.append(entry)
             continue
@@ -139,14 +140,14 @@ def toml_value(v: object) -> str:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def staged_pyproject(cfg: dict[str, object]) -> str:
+def staged_pyproject(cfg: dict[str, Any]) -> str:
     """pyproject.toml with its [tool.mutmut] table replaced by ``cfg`` (everything else kept: pytest options)."""
     text = (REPO / "pyproject.toml").read_text()
     text = re.sub(r"(?ms)^\[tool\.mutmut\]\n.*?(?=^\[|\Z)", "", text)
     return text.rstrip() + "\n\n[tool.mutmut]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in cfg.items())
 
 
-def build_stage(stage: Path, cfg: dict[str, object]) -> list[str]:
+def build_stage(stage: Path, cfg: dict[str, Any]) -> list[str]:
     """Stage the tree; returns the selected tests that fail on the unmutated code (they are deselected).
 
     mutmut stops at a failing clean run; other people's half-written tests should not stop the score, but
@@ -160,7 +161,7 @@ def build_stage(stage: Path, cfg: dict[str, object]) -> list[str]:
             target = stage / staged(rel)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / rel, target)
-    selection = [t for t in cfg["pytest_add_cli_args_test_selection"] if not t.startswith("-")]  # type: ignore
+    selection = [t for t in cfg["pytest_add_cli_args_test_selection"] if not t.startswith("-")]
     t0 = time.perf_counter()
     rc, failing, tail = run_pytest(stage, selection, timeout_s=1200)
     print(f"clean run of the selection in the stage: exit {rc}, {len(failing)} failing, "
@@ -170,7 +171,7 @@ def build_stage(stage: Path, cfg: dict[str, object]) -> list[str]:
     for t in failing:
         print(f"warning: deselected (fails on the unmutated code): {t}", file=sys.stderr)
     cfg = dict(cfg)
-    cfg["pytest_add_cli_args"] = [*cfg["pytest_add_cli_args"], *(  # type: ignore[misc]
+    cfg["pytest_add_cli_args"] = [*cfg["pytest_add_cli_args"], *(
         arg for t in failing for arg in ("--deselect", t))]
     (stage / "pyproject.toml").write_text(staged_pyproject(cfg))
     (stage / "deselected.json").write_text(json.dumps(failing))

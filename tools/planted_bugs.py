@@ -18,6 +18,7 @@ Usage::
     python tools/planted_bugs.py --only nms_xyxy_as_xywh --only ddpg_actor_sign
     python tools/planted_bugs.py --json          # machine-readable
     python tools/planted_bugs.py --list          # the bugs and their selections, nothing run
+    python tools/planted_bugs.py --docs          # also rewrite the table in docs/testing.md
 
 Exit status: 0 every bug caught; 1 some survived (or the clean run failed); 2 an edit no longer applies
 (the code moved: update the entry in ``BUGS``) or a bad ``--only``.
@@ -326,6 +327,23 @@ def table(outcomes: list[Outcome]) -> str:
     return "\n".join(lines)
 
 
+DOCS = REPO / "docs" / "testing.md"
+DOC_START, DOC_END = "<!-- planted:start -->", "<!-- planted:end -->"
+
+
+def write_docs(outcomes: list[Outcome], when: str) -> None:
+    """Rewrite docs/testing.md's planted-bug table (between its markers)."""
+    text = DOCS.read_text()
+    if DOC_START not in text or DOC_END not in text:
+        raise PlantError(f"{DOCS} lacks the markers {DOC_START} ... {DOC_END}")
+    head, _, rest = text.partition(DOC_START)
+    _, _, tail = rest.partition(DOC_END)
+    caught = sum(o.status == "caught" for o in outcomes)
+    body = (f"{DOC_START}\nMeasured {when} (`python tools/planted_bugs.py --docs`): {caught}/{len(outcomes)} "
+            f"caught.\n\n{table(outcomes)}\n{DOC_END}")
+    DOCS.write_text(head + body + tail)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", action="append", default=[], metavar="NAME", help="plant only this bug (repeatable)")
@@ -333,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true", help="list the bugs and their selections; run nothing")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per pytest run (default 600)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary copy (its path is printed)")
+    ap.add_argument("--docs", action="store_true", help="rewrite the planted-bug table in docs/testing.md")
     args = ap.parse_args(argv)
 
     names = {b.name for b in BUGS}
@@ -370,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         caught = sum(o.status == "caught" for o in outcomes)
         print(f"\n{caught}/{len(outcomes)} caught in {total} s (clean run: exit {clean['exit_code']}, "
               f"{len(clean['failing_tests'])} failing)")  # type: ignore[arg-type]
+    if args.docs:
+        write_docs(outcomes, time.strftime("%Y-%m-%d"))
     ok = all(o.status == "caught" for o in outcomes) and clean["exit_code"] in (0, 5)
     return 0 if ok else 1
 
