@@ -180,10 +180,12 @@ _coord = st.floats(min_value=-20.0, max_value=150.0, allow_nan=False, width=32)
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(x1=_coord, x2=_coord, y1=_coord, y2=_coord,
-       band=st.floats(0.1, 0.9), floor=st.floats(-0.99, -0.01), lost=st.booleans())
+       band=st.floats(0.1, 0.9), floor=st.floats(-0.99, -0.01), lost=st.booleans(),
+       variant=st.sampled_from(["ldvrl", "paper-normalised"]))
 def test_every_non_terminal_reward_lies_in_floor_to_one_and_terminal_ones_are_the_worst(x1, x2, y1, y2, band,
-                                                                                         floor, lost):
-    cfg = RewardConfig(center_band_fraction=band, penalty_floor=floor)
+                                                                                         floor, lost, variant):
+    """Both bounded readings (the literal "paper" one is unbounded by design)."""
+    cfg = RewardConfig(variant=variant, center_band_fraction=band, penalty_floor=floor)
     b = edges(min(x1, x2), min(y1, y2), max(x1, x2), max(y1, y2))
     r, case = reward(b, cfg, lost=lost)
     if lost:
