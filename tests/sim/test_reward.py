@@ -75,6 +75,21 @@ def test_a_zero_height_box_is_too_far_at_the_floor_not_a_division_by_zero():
     assert reward(edges(60, 36, 70, 36)) == (-0.9, "too_far")
 
 
+def test_too_far_threshold_is_strict_where_it_is_exact_in_floating_point():
+    # 7.2 px is not exact in float32/64; 0.125 x 64 = 8 px is: h = 8 is not < 8 (centred), h = 7.5 is too far
+    cfg = RewardConfig(too_far_height_fraction=0.125)
+    r, case = reward(edges(59, 28, 69, 36), cfg, height=64)  # centre (64, 32) = the frame centre: d = 0
+    assert (r, case) == (1.0, "centered")
+    r, case = reward(edges(59, 28, 69, 35.5), cfg, height=64)  # -0.5 * 8 / 7.5
+    assert case == "too_far" and r == pytest.approx(-8 / 15)
+
+
+def test_a_sub_pixel_box_in_a_tiny_frame_is_not_clamped_to_one_pixel():
+    # 16 x 8 frame: too far below 0.8 px; h = 0.5 -> -0.5 * 0.8 / 0.5 = -0.8 (above the -0.9 floor)
+    r, case = reward(edges(7, 3.75, 9, 4.25), width=16, height=8)
+    assert case == "too_far" and r == pytest.approx(-0.8)
+
+
 def test_height_cases_take_precedence_over_both_x_cases():
     # an off-centre box (x1 = 5 <= 32) that is too close / too far gets the height penalty, not -d / W
     r, case = reward(edges(5, 10, 15, 64))  # h = 54: -54 / 72
@@ -170,8 +185,10 @@ def test_paper_literal_variant_reproduces_the_printed_problem():
     assert reward(None, cfg) == (0.0, "not_visible")
     assert reward(None, cfg, lost=True) == (0.0, "lost")
     assert reward(box(64, 36, 12), cfg, collided=True) == (-1.0, "collision")
-    # the literal band is strict too: x1 = 32 is off-centre, d = 27
+    # the literal band is strict too: x1 = 32 and x2 = 96 are off-centre, d = 27
     assert reward(edges(32.0, 30, 42.0, 42), cfg) == (-27.0, "off_center")
+    assert reward(edges(86.0, 30, 96.0, 42), cfg) == (-27.0, "off_center")
+    assert reward(edges(85.5, 30, 95.5, 42), cfg) == (pytest.approx(1 / 26.5), "centered")  # d = 26.5
 
 
 # ------------------------------------------------------------------------------------------------ bounds
