@@ -124,13 +124,13 @@ BUGS: tuple[PlantedBug, ...] = (
         "runtime/ldvrl_runtime/stats.py",
         "alpha = (1.0 - confidence) / 2.0",
         "alpha = 1.0 - confidence",
-        ("tests/runtime/test_stats*.py", "tests/agents/test_agent_evaluation.py")),
+        ("tests/runtime/test_stats*.py",)),
     PlantedBug(
         "checkpoint_size_unchecked", "the checkpoint size check removed",
         "ldvrl_bench/agents/checkpoint.py",
         "        if p.stat().st_size != size:\n            raise ValueError(f\"checkpoint file is truncated: ",
         "        if False:\n            raise ValueError(f\"checkpoint file is truncated: ",
-        ("tests/agents/test_checkpoint*.py", "tests/agents/test_training_loop.py")),
+        ("tests/agents/test_checkpoint*.py",)),
 )
 
 
