@@ -83,9 +83,13 @@ MODULES: tuple[Module, ...] = (
     Module("checkpoint", "ldvrl_bench/agents/checkpoint.py"),
 )
 
-#: Reviewed survivors: (module, removed line, added line) -> (verdict, why). Lines are stripped. A verdict
-#: "equivalent" takes the mutant out of the score's denominator; "left" keeps it counted as a survivor.
-NOTES: dict[tuple[str, str, str], tuple[str, str]] = {}
+#: Reviewed survivors: (module, removed line) or (module, removed line, added line) -> (verdict, why). Lines
+#: are stripped; the two-part key covers every mutant of that line. "equivalent" (no input tells the mutant
+#: from the original) takes the mutant out of the score's denominator; "left" keeps it counted as a survivor.
+NOTES: dict[tuple[str, ...], tuple[str, str]] = {
+    ("actions", "is_int = isinstance(action, int) and not isinstance(action, bool)"): (
+        "equivalent", "the `except ImportError` fallback: numpy is a base dependency, the line never runs"),
+}
 
 
 def staged(path: str) -> str:
@@ -250,8 +254,8 @@ def mutant_diff(stage: Path, name: str) -> str:
 def note_for(module: str, diff: str) -> tuple[str, str] | None:
     removed = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("-")]
     added = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+")]
-    key = (module, " / ".join(removed), " / ".join(added))
-    return NOTES.get(key)
+    rem, add = " / ".join(removed), " / ".join(added)
+    return NOTES.get((module, rem, add)) or NOTES.get((module, rem))
 
 
 def matches(module: Module, mutant: str) -> bool:

@@ -70,13 +70,13 @@ BUGS: tuple[PlantedBug, ...] = (
         "ldvrl_bench/sim/reward.py",
         'return max(floor, -0.5 * cfg.too_far_height_fraction * height / max(h, 1e-6)), "too_far"',
         'return floor, "too_far"',
-        ("tests/sim/test_reward.py",)),
+        ("tests/sim/test_reward*.py",)),
     PlantedBug(
         "center_band_ge", "the centre-band edge moved from `>` to `>=`",
         "ldvrl_bench/sim/reward.py",
         "centred = x1 > lo and x2 < hi",
         "centred = x1 >= lo and x2 < hi",
-        ("tests/sim/test_reward.py",)),
+        ("tests/sim/test_reward*.py",)),
     PlantedBug(
         "lost_one_step_late", "the target counted lost one step late",
         "ldvrl_bench/sim/env.py",
