@@ -253,7 +253,7 @@ def suite_heatmap(result: dict[str, Any], path: Path) -> None:
     names = [c["name"] for c in result["conditions"]]
     by = {(c["policy"], c["condition"]): c["summary"]["success_rate"] for c in result["cells"]}
     grid = np.array([[by.get((p, n), np.nan) for n in names] for p in pols], dtype=float)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(names), 1.4 + 0.5 * len(pols)))
+    fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.75 * len(names)), 2.2 + 0.5 * len(pols)))
     im = ax.imshow(grid, vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
     ax.set_xticks(range(len(names)), names, rotation=45, ha="right")
     ax.set_yticks(range(len(pols)), [Path(p).name for p in pols])
@@ -262,7 +262,8 @@ def suite_heatmap(result: dict[str, Any], path: Path) -> None:
             if not np.isnan(grid[i, j]):
                 ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=8)
     fig.colorbar(im, ax=ax, label="success rate")
-    ax.set_title(f"suite {result['suite']} ({result['split']} seeds, {result['episodes']} episodes per cell)")
+    ax.set_title(f"suite {result['suite']}: success rate ({result['split']} seeds, {result['episodes']} "
+                 "episodes per cell)", fontsize=10)
     fig.tight_layout()
     with atomic_open(path, "wb") as f:
         fig.savefig(f, format="png", dpi=110)
