@@ -89,7 +89,16 @@ MODULES: tuple[Module, ...] = (
 NOTES: dict[tuple[str, ...], tuple[str, str]] = {
     ("actions", "is_int = isinstance(action, int) and not isinstance(action, bool)"): (
         "equivalent", "the `except ImportError` fallback: numpy is a base dependency, the line never runs"),
+    ("frames", "return np.stack(frames, axis=0)", "return np.stack(frames, )"): (
+        "equivalent", "axis=0 is np.stack's default"),
+    ("frames", "self._frames.append(f.astype(self.dtype, copy=True))", "self._frames.append(f.astype(self.dtype, ))"): (
+        "equivalent", "copy=True is astype's default"),
 }
+_OBS_TO_CODES = "codes = quantize_depth(raw, spec.max_depth_m) if spec.input_kind == \"depth\" else np.array(raw, "
+for _tail in ("dtype=None)", ")"):
+    NOTES[("frames", _OBS_TO_CODES + "dtype=np.uint8)", _OBS_TO_CODES + _tail)] = (
+        "equivalent", "the RGB branch: _checked_observation already refused anything but uint8, so np.array keeps "
+                      "uint8 without being told")
 
 
 def staged(path: str) -> str:
@@ -295,6 +304,19 @@ def _natural(name: str) -> tuple[str, int]:
 
 
 # --------------------------------------------------------------------------- output
+def load_scores(store: Path) -> list[ModuleScore]:
+    """The latest stored score of every module (in MODULES order); modules never run are left out."""
+    out = []
+    for m in MODULES:
+        f = store / f"{m.name}.json"
+        if f.exists():
+            d = json.loads(f.read_text())
+            d.pop("measured", None)
+            d["survivors"] = [Survivor(**v) for v in d["survivors"]]
+            out.append(ModuleScore(**d))
+    return out
+
+
 def score_table(scores: list[ModuleScore]) -> str:
     lines = ["| module | mutants | killed | timeout | survived | no tests | other | equivalent | score | run (s) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -394,7 +416,12 @@ def main(argv: list[str] | None = None) -> int:
         seconds = json.loads(timings_file.read_text())
 
     scores = score_modules(stage, modules, seconds)
-    (stage / "scores.json").write_text(json.dumps([asdict(s) for s in scores], indent=2))
+    store = stage.parent / "mutation-results"  # per module, so module-by-module runs add up to one table
+    store.mkdir(parents=True, exist_ok=True)
+    for sc in scores:
+        if sc.total:
+            record = {**asdict(sc), "measured": time.strftime("%Y-%m-%d %H:%M")}
+            (store / f"{sc.name}.json").write_text(json.dumps(record, indent=2))
     if args.json:
         print(json.dumps([{**asdict(s), "score": s.score} for s in scores], indent=2))
     else:
@@ -402,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(survivor_table(scores))
     if args.docs:
-        write_docs(scores, time.strftime("%Y-%m-%d"))
+        write_docs(load_scores(store), time.strftime("%Y-%m-%d"))
     return 0
 
 
