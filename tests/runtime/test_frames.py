@@ -47,6 +47,14 @@ def test_normalize_depth_default_range_is_20_m():
     np.testing.assert_allclose(normalize_depth(np.array([4.0, 10.0], np.float32)), [0.2, 0.5], rtol=1e-6)
 
 
+def test_normalize_depth_is_float32_for_any_input_and_an_array_for_a_scalar():
+    out = normalize_depth(np.array([5.0, 30.0], np.float64), 10.0)  # float64 in: float32 out
+    assert out.dtype == np.float32 and out.tolist() == [0.5, 1.0]
+    scalar = normalize_depth(np.float32(5.0), 10.0)  # 0-d in: a 0-d array out (not a numpy scalar)
+    assert isinstance(scalar, np.ndarray) and scalar.shape == () and scalar.dtype == np.float32 and scalar == 0.5
+    assert normalize_depth(np.float32(np.nan), 10.0) == 1.0
+
+
 def test_non_finite_depth_reads_as_far_and_minus_infinity_as_near():
     out = normalize_depth(np.array([np.nan, np.inf, -np.inf], np.float32), 8.0)
     assert out.tolist() == [1.0, 1.0, 0.0]
@@ -78,6 +86,11 @@ def test_dequantize_depth_is_code_times_range_over_255(max_depth, codes, metres)
 
 def test_dequantize_to_input_is_code_over_255_whatever_the_range():
     np.testing.assert_allclose(dequantize_to_input(np.array([0, 51, 255], np.uint8)), [0.0, 0.2, 1.0], rtol=1e-6)
+
+
+def test_dequantised_values_are_float32_even_from_a_list_of_codes():
+    assert dequantize_depth([0, 51, 255], 12.5).dtype == np.float32
+    assert dequantize_to_input([0, 51, 255]).dtype == np.float32
 
 
 @PROPERTY
@@ -113,6 +126,12 @@ def test_a_missing_box_stays_minus_one_in_a_batch_of_visible_ones():
     got = normalize_bbox(batch, 32, 24)
     assert got.dtype == np.float32 and got.shape == (3, 4)
     np.testing.assert_allclose(got, [[0.25, 0.25, 0.5, 0.5], [-1, -1, -1, -1], [0, 0, 0.125, 0.125]])
+
+
+def test_only_negative_boxes_are_missing():
+    # NO_BOX is all -1; a box at the origin, even a degenerate or sub-pixel one, is a box: it is divided
+    np.testing.assert_array_equal(normalize_bbox(np.zeros(4, np.float32), 8, 4), [0, 0, 0, 0])
+    np.testing.assert_allclose(normalize_bbox(np.array([0, 0, 0.5, 0.25], np.float32), 8, 4), [0, 0, 0.0625, 0.0625])
 
 
 def test_normalize_bbox_refuses_anything_but_four_values():
@@ -170,10 +189,26 @@ def test_obs_to_arrays_uses_the_specs_depth_range_and_frame_size():
     # 2 m / 8 m = 0.25; 10 m clipped to 1; box / (40, 30, 40, 30)
     assert frames.shape == (2, 30, 40) and np.all(frames[0] == 0.25) and np.all(frames[1] == 1.0)
     np.testing.assert_allclose(bbox, [0.25, 0.2, 0.75, 0.8], rtol=1e-6)
-    codes, box = obs_to_codes({"depth_frames": depth, "bounding_box": np.array([10, 6, 30, 24], np.float32)}, spec)
+    codes, box = obs_to_codes({"depth_frames": depth, "bounding_box": [10, 6, 30, 24]}, spec)  # a list box too
+    assert box.dtype == np.float32
     assert codes.dtype == np.uint8 and np.all(codes[0] == 64) and np.all(codes[1] == 255)  # rint(0.25 * 255)
     np.testing.assert_allclose(codes_to_input(codes, spec)[0], 64 / 255, rtol=1e-6)
     np.testing.assert_array_equal(box, [10, 6, 30, 24])
+
+
+@pytest.mark.parametrize(("obs", "message"), [
+    ({"depth_frames": np.zeros((2, 30, 40), np.int32)}, r"^depth_frames must be float \(2, 30, 40\), got int32 "),
+    ({"depth_frames": np.zeros((2, 30, 41), np.float32)}, r"^depth_frames must be float \(2, 30, 40\), got float32 "),
+    ({"rgb_frames": np.zeros((2, 30, 40, 3), np.float32)},
+     r"^rgb_frames must be uint8 \(2, 30, 40, 3\), got float32 \(2, 30, 40, 3\)$"),
+    ({"rgb_frames": np.zeros((2, 30, 40, 4), np.uint8)}, r"^rgb_frames must be uint8 \(2, 30, 40, 3\), got uint8 "),
+])
+def test_observations_of_the_wrong_dtype_or_shape_are_refused_by_name(obs, message):
+    kind = "depth" if "depth_frames" in obs else "rgb"
+    spec = FrameSpec(width=40, height=30, n_frames=2, max_depth_m=8.0, input_kind=kind)
+    for convert in (obs_to_arrays, obs_to_codes):
+        with pytest.raises(ValueError, match=message):
+            convert({**obs, "bounding_box": np.zeros(4, np.float32)}, spec)
 
 
 def test_frame_spec_channels_and_validation():
@@ -194,7 +229,7 @@ def test_frame_spec_channels_and_validation():
 # ------------------------------------------------------------------------------------------- FrameBuffer
 def test_frame_buffer_pads_with_the_oldest_frame_and_keeps_the_newest_n():
     buf = FrameBuffer(5, (2,))
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match=r"^FrameBuffer is empty: push at least one frame before stack\(\)$"):
         buf.stack()
     buf.push(np.array([1.0, 1.0]))
     assert buf.stack()[:, 0].tolist() == [1, 1, 1, 1, 1]
@@ -216,9 +251,9 @@ def test_frame_buffer_pads_with_the_oldest_frame_and_keeps_the_newest_n():
         buf.push(np.zeros(3))
     buf.clear()
     assert len(buf) == 0
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match="^FrameBuffer is empty$"):
         buf.newest  # noqa: B018 - the property raises
-    with pytest.raises(ValueError, match="nothing to repeat"):
+    with pytest.raises(ValueError, match="^FrameBuffer is empty: nothing to repeat$"):
         buf.repeat_newest()
 
 
@@ -231,6 +266,10 @@ def test_frame_buffer_stack_has_the_declared_dtype_and_copies_what_it_is_given()
     assert s.shape == (3, 1, 2) and s.dtype == np.float32 and s[:, 0, 0].tolist() == [1.0, 1.0, 1.0]
     s[0, 0, 0] = 7.0  # the stack is a new array: writing it leaves the buffer alone
     assert buf.newest[0, 0] == 1.0
+    same = np.array([[5.0, 6.0]], np.float32)  # already the buffer's dtype: still copied, not kept by reference
+    buf.push(same)
+    same[0, 0] = 9.0
+    assert buf.newest.tolist() == [[5.0, 6.0]]
     with pytest.raises(ValueError, match="n must be an integer >= 1, got 0"):
         FrameBuffer(0, (1,))
     one = FrameBuffer(1, (1,))  # n = 1 is valid: the stack is the newest frame alone
