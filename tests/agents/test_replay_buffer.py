@@ -111,23 +111,47 @@ def test_vector_actions_for_ddpg():
     a = np.linspace(-1, 1, 8).astype(np.float32)
     rb.add(a, 1.0, False, obs(0, 1))
     np.testing.assert_array_equal(rb.get(rb.transition_indices()).actions[0], a)
-    with pytest.raises(ValueError, match="action"):
+    with pytest.raises(ValueError, match=r"^action must be a finite float vector of shape \(8,\)"):
         rb.add(np.zeros(7), 1.0, False, obs(0, 2))
+    with pytest.raises(ValueError, match=r"^action must be a finite float vector of shape \(8,\)"):
+        rb.add(np.full(8, np.nan), 1.0, False, obs(0, 2))
+    rb.add(a, 1.0, False, obs(0, 2))
+    b = rb.sample(3, np.random.default_rng(0))
+    assert b.actions.shape == (3, 8) and b.actions.dtype == np.float32
+    with pytest.raises(ValueError, match="^batch_size must be >= 1, got 0$"):
+        rb.sample(0, np.random.default_rng(0))
+
+
+def test_default_slots_and_allocated_bytes():
+    rb = ReplayBuffer(50, SPEC)
+    assert rb.obs_slots == 56  # capacity + capacity // 10 + 1
+    small = ReplayBuffer(10, SPEC)  # 12 slots of 2 x 8 x 16 uint8 frames and 4 float32 box values; 10 transitions
+    # frames 12 * 256 = 3072, boxes 12 * 16 = 192, s_slot 10 * 8, actions 10 * 8 (int64), rewards 10 * 4, flags 10
+    assert small.obs_slots == 12 and small.nbytes == 3072 + 192 + 80 + 80 + 40 + 10
+    assert ReplayBuffer(10, SPEC, action_shape=(8,)).actions.shape == (10, 8)  # DDPG: float32 score vectors
+    assert ReplayBuffer(10, SPEC, action_shape=(8,)).actions.dtype == np.float32
+    assert len(ReplayBuffer(1, SPEC, obs_slots=2)) == 0  # the smallest buffer is valid
 
 
 def test_bad_input_is_rejected_clearly():
-    with pytest.raises(ValueError, match="capacity"):
+    with pytest.raises(ValueError, match=r"^ReplayBuffer capacity must be an integer >= 1, got 0$"):
         ReplayBuffer(0, SPEC)
+    with pytest.raises(ValueError, match=r"^ReplayBuffer capacity must be an integer >= 1, got True$"):
+        ReplayBuffer(True, SPEC)
+    with pytest.raises(ValueError, match=r"^ReplayBuffer obs_slots must be an integer >= 2, got 1$"):
+        ReplayBuffer(4, SPEC, obs_slots=1)
     rb = ReplayBuffer(4, SPEC)
     with pytest.raises(ValueError, match="start_episode"):
         rb.add(0, 0.0, False, obs(0, 1))
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match="^cannot sample from an empty replay buffer$"):
         rb.sample(2, np.random.default_rng(0))
     with pytest.raises(ValueError, match="depth_frames"):
         rb.start_episode({"depth_frames": np.zeros((2, 8, 15), np.float32), "bounding_box": np.zeros(4)})
     rb.start_episode(obs(0, 0))
-    with pytest.raises(ValueError, match="integer"):
+    with pytest.raises(ValueError, match=r"^action must be an integer id, got 1.5$"):
         rb.add(1.5, 0.0, False, obs(0, 1))
+    with pytest.raises(ValueError, match=r"^action must be an integer id, got True$"):
+        rb.add(True, 0.0, False, obs(0, 1))
     with pytest.raises(ValueError, match="reward"):
         rb.add(1, float("nan"), False, obs(0, 1))
     # an episode ends on termination and on truncation alike: the next add needs a new start_episode
@@ -157,8 +181,29 @@ def test_save_load_roundtrip_and_truncated_file(tmp_path):
     p.write_bytes(p.read_bytes()[:100])
     with pytest.raises(ValueError, match="replay_frames.npy"):
         ReplayBuffer(20, SPEC).load(tmp_path)
-    with pytest.raises(ValueError, match="capacity"):
+    with pytest.raises(ValueError, match=r"has capacity=20, this buffer has 21$"):
         ReplayBuffer(21, SPEC).load(tmp_path)
+
+
+def test_load_refuses_a_checkpoint_of_another_buffer_naming_what_differs(tmp_path):
+    rb = ReplayBuffer(20, SPEC)
+    fill(rb, [4, 5])
+    rb.save(tmp_path)
+    with pytest.raises(ValueError, match=r"has obs_slots=23, this buffer has 30$"):
+        ReplayBuffer(20, SPEC, obs_slots=30).load(tmp_path)
+    with pytest.raises(ValueError, match=r"has spec=.*'max_depth_m': 20.0.*, this buffer has .*'max_depth_m': 10.0"):
+        ReplayBuffer(20, FrameSpec(width=16, height=8, n_frames=2, max_depth_m=10.0)).load(tmp_path)
+    with pytest.raises(ValueError, match=r"has action_shape=\[\], this buffer has \[8\]$"):
+        ReplayBuffer(20, SPEC, action_shape=(8,)).load(tmp_path)
+    np.save(tmp_path / "replay_rewards.npy", np.zeros(9, np.float64))  # the right length, the wrong dtype
+    with pytest.raises(ValueError, match=r"replay_rewards.npy holds float64 \(9,\), expected float32"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    (tmp_path / "replay_meta.json").write_text("{\"capacity\": 2")
+    with pytest.raises(ValueError, match=r"^replay checkpoint file is corrupt or truncated: .*replay_meta.json"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    (tmp_path / "replay_meta.json").unlink()
+    with pytest.raises(ValueError, match=r"^replay checkpoint file missing: .*replay_meta.json$"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
 
 
 def test_save_writes_only_the_filled_part_and_load_fills_the_preallocated_arrays(tmp_path):
