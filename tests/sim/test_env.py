@@ -286,6 +286,23 @@ def test_leaving_the_area_is_out_of_bounds_on_step_16():
         e.close()
 
 
+def test_leaving_the_area_along_x_is_out_of_bounds_on_step_40():
+    """The other axis, the other edge: 8 TurnLefts (8 x 22.5 = 180 deg, facing -x) then MoveForward at 0.2 m per
+    substep from x = -26.414: x < -57.5 (the 115 m area's edge) first at substep 156 (-26.414 - 31.2 = -57.614),
+    the first substep of forward step 32, i.e. step 40."""
+    e = TrackingEnv(lost_after_steps=100, success_steps=100, **QUICK)
+    try:
+        e.reset(seed=0)
+        steps = _play(e, [Action.TURN_LEFT] * 8 + [Action.MOVE_FORWARD] * 40)
+        assert steps[7][3]["uav_yaw"] == pytest.approx(math.pi)
+        assert len(steps) == 40 and steps[-2][3]["uav_position"][0] == pytest.approx(-57.41421356)
+        r, term, _, info, _ = steps[-1]
+        assert (term, r, info["outcome"]) == (True, -1.0, "out_of_bounds")
+        assert info["uav_position"][0] == pytest.approx(-57.61421356)
+    finally:
+        e.close()
+
+
 def test_turning_away_loses_the_target_on_the_first_step_it_is_out_of_view(env):
     env.reset(seed=0)
     steps = _play(env, [Action.TURN_LEFT] * 20)
