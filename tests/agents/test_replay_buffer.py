@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ldvrl_bench.agents.replay import ReplayBuffer
@@ -62,6 +62,18 @@ def test_sampling_never_crosses_an_episode_boundary():
     np.testing.assert_allclose(step_n, step_s + 1)
     # reward encodes (episode, step of s'): consistent with s'
     np.testing.assert_allclose(b.rewards, 100 * np.round(ep_n) + np.round(step_n))
+
+
+def test_the_last_transition_is_evicted_when_its_slot_is_reused():
+    rb = ReplayBuffer(1, SPEC, obs_slots=2)
+    rb.start_episode(obs(0, 0))  # slot 0
+    rb.add(1, 1.0, True, obs(0, 1))  # slot 1: the one transition, s = slot 0
+    assert len(rb) == 1
+    rb.start_episode(obs(1, 0))  # overwrites slot 0: the transition's s is gone, so is the transition
+    assert len(rb) == 0
+    rb.add(2, 2.0, False, obs(1, 1))
+    b = rb.get(rb.transition_indices())
+    assert b.rewards.tolist() == [2.0] and (b.bbox[0] * [16, 8, 16, 8]).tolist() == [1, 0, 2, 1]
 
 
 def test_slot_eviction_when_episodes_are_very_short():
@@ -131,6 +143,20 @@ def test_default_slots_and_allocated_bytes():
     assert ReplayBuffer(10, SPEC, action_shape=(8,)).actions.shape == (10, 8)  # DDPG: float32 score vectors
     assert ReplayBuffer(10, SPEC, action_shape=(8,)).actions.dtype == np.float32
     assert len(ReplayBuffer(1, SPEC, obs_slots=2)) == 0  # the smallest buffer is valid
+    assert small.frame_shape == (2, 8, 16)
+    assert ReplayBuffer(2, FrameSpec(width=16, height=8, n_frames=2, input_kind="rgb")).frame_shape == (2, 8, 16, 3)
+
+
+def test_batch_dtypes_and_indices():
+    rb = ReplayBuffer(10, SPEC)
+    fill(rb, [3])
+    b = rb.get(np.array([2, 0]))
+    assert b.indices.tolist() == [2, 0] and b.indices.dtype == np.int64
+    assert b.actions.dtype == np.int64 and b.actions.tolist() == [3, 1]  # fill() stores action t % 8
+    assert b.terminated.dtype == np.float32 and b.terminated.tolist() == [1.0, 0.0]
+    assert b.rewards.dtype == np.float32 and b.frames.dtype == np.float32 and b.bbox.dtype == np.float32
+    one = rb.sample(1, np.random.default_rng(0))  # a batch of one is a batch
+    assert one.frames.shape == (1, 2, 8, 16) and one.indices.shape == (1,)
 
 
 def test_bad_input_is_rejected_clearly():
@@ -158,7 +184,8 @@ def test_bad_input_is_rejected_clearly():
     for terminated, truncated in ((True, False), (False, True)):
         rb.start_episode(obs(1, 0))
         rb.add(1, 0.0, terminated, obs(1, 1), truncated=truncated)
-        with pytest.raises(ValueError, match=r"no open episode: call start_episode\(obs\) first"):
+        with pytest.raises(ValueError, match=r"^ReplayBuffer\.add called with no open episode: "
+                                             r"call start_episode\(obs\) first$"):
             rb.add(1, 0.0, False, obs(1, 2))
 
 
@@ -178,8 +205,15 @@ def test_save_load_roundtrip_and_truncated_file(tmp_path):
         r.add(3, 9.0, False, obs(9, 1))
     assert rb._tail == rb2._tail and len(rb) == len(rb2)
     p = tmp_path / "replay_frames.npy"
-    p.write_bytes(p.read_bytes()[:100])
-    with pytest.raises(ValueError, match="replay_frames.npy"):
+    whole = p.read_bytes()
+    p.write_bytes(whole[:100])  # inside the header
+    with pytest.raises(ValueError, match=r"^replay checkpoint file is corrupt or truncated: .*replay_frames.npy \("):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    p.write_bytes(whole[:-10])  # a whole header, 10 data bytes short
+    with pytest.raises(ValueError, match=r"replay_frames.npy \(\d+ of \d+ data bytes\)$"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    p.unlink()
+    with pytest.raises(ValueError, match=r"^replay checkpoint file missing: .*replay_frames.npy$"):
         ReplayBuffer(20, SPEC).load(tmp_path)
     with pytest.raises(ValueError, match=r"has capacity=20, this buffer has 21$"):
         ReplayBuffer(21, SPEC).load(tmp_path)
@@ -195,6 +229,15 @@ def test_load_refuses_a_checkpoint_of_another_buffer_naming_what_differs(tmp_pat
         ReplayBuffer(20, FrameSpec(width=16, height=8, n_frames=2, max_depth_m=10.0)).load(tmp_path)
     with pytest.raises(ValueError, match=r"has action_shape=\[\], this buffer has \[8\]$"):
         ReplayBuffer(20, SPEC, action_shape=(8,)).load(tmp_path)
+    good_boxes = np.load(tmp_path / "replay_boxes.npy")
+    np.save(tmp_path / "replay_boxes.npy", np.zeros((good_boxes.shape[0], 5), np.float32))  # the wrong row shape
+    with pytest.raises(ValueError, match=r"replay_boxes.npy holds float32 \(11, 5\), expected float32 "
+                                         r"\(<= 23, \*\(4,\)\)$"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    np.save(tmp_path / "replay_boxes.npy", np.asfortranarray(good_boxes))  # column-major: not read as is
+    with pytest.raises(ValueError, match=r"replay_boxes.npy holds float32 \(11, 4\)"):
+        ReplayBuffer(20, SPEC).load(tmp_path)
+    np.save(tmp_path / "replay_boxes.npy", good_boxes)
     np.save(tmp_path / "replay_rewards.npy", np.zeros(9, np.float64))  # the right length, the wrong dtype
     with pytest.raises(ValueError, match=r"replay_rewards.npy holds float64 \(9,\), expected float32"):
         ReplayBuffer(20, SPEC).load(tmp_path)
@@ -268,6 +311,7 @@ def _pobs(ep: int, step: int) -> dict[str, np.ndarray]:
        episodes=st.lists(st.tuples(st.integers(1, 12), st.sampled_from(["terminated", "truncated", "open"])),
                          min_size=1, max_size=12),
        seed=st.integers(0, 2**16))
+@example(capacity=1, extra_slots=0, episodes=[(1, "terminated"), (2, "open")], seed=0)  # size 1, 2 slots
 def test_the_replay_pairs_each_s_with_its_own_s_prime_and_never_spans_episodes(capacity, extra_slots, episodes,
                                                                                seed):
     """Random episode lengths and ends, wrapping both rings: every live transition is exactly the one added,
@@ -278,6 +322,10 @@ def test_the_replay_pairs_each_s_with_its_own_s_prime_and_never_spans_episodes(c
     for ep, (length, end) in enumerate(episodes):
         rb.start_episode(_pobs(ep, 0))
         observations += 1
+        if len(rb):  # the slot just written evicted every transition that used it: the rest still pair up
+            live = rb.get(rb.transition_indices())
+            assert np.array_equal(np.rint(live.next_bbox[:, 1] * 64), np.rint(live.bbox[:, 1] * 64) + 1)
+            assert np.array_equal(np.rint(live.next_bbox[:, 0] * 64), np.rint(live.bbox[:, 0] * 64))
         for t in range(1, length + 1):
             last = t == length and end != "open"
             rb.add(ep * 8 + t % 8, float(1000 * ep + t), last and end == "terminated", _pobs(ep, t),
@@ -310,3 +358,43 @@ def test_the_replay_pairs_each_s_with_its_own_s_prime_and_never_spans_episodes(c
     got = list(zip(np.rint(live.next_bbox[:, 0] * 64).astype(int).tolist(),
                    np.rint(live.next_bbox[:, 1] * 64).astype(int).tolist(), strict=True))
     assert got == [(e, s) for e, s, _ in added[len(added) - len(rb):]]
+
+
+def test_npy_format_2_files_load_too(tmp_path):
+    rb = ReplayBuffer(20, SPEC)
+    fill(rb, [4, 5])
+    rb.save(tmp_path)
+    with open(tmp_path / "replay_rewards.npy", "wb") as fh:  # numpy writes 2.0 headers for very wide dtypes
+        np.lib.format.write_array(fh, rb.rewards[:9], version=(2, 0))
+    rb2 = ReplayBuffer(20, SPEC)
+    rb2.load(tmp_path)
+    np.testing.assert_array_equal(rb2.rewards, rb.rewards)
+
+
+def test_save_creates_missing_folders_and_a_reloaded_buffer_saves_only_its_filled_part(tmp_path):
+    rb = ReplayBuffer(50, SPEC)
+    fill(rb, [7, 9, 6])  # 25 observations
+    rb.save(tmp_path / "a" / "b")
+    rb2 = ReplayBuffer(50, SPEC)
+    rb2.load(tmp_path / "a" / "b")
+    rb2.save(tmp_path / "again")  # the written count travelled: 25 rows again, not all 56 slots
+    assert np.load(tmp_path / "again" / "replay_frames.npy").shape == (25, 2, 8, 16)
+
+
+@pytest.mark.parametrize("open_episode", [True, False])
+def test_a_buffer_saved_mid_episode_continues_that_episode_after_load(tmp_path, open_episode):
+    rb = ReplayBuffer(20, SPEC)
+    rb.start_episode(obs(0, 0))
+    rb.add(1, 1.0, False, obs(0, 1), truncated=not open_episode)
+    rb.save(tmp_path)
+    rb2 = ReplayBuffer(20, SPEC)
+    rb2.load(tmp_path)
+    if not open_episode:  # closed before the save: still closed after the load
+        with pytest.raises(ValueError, match="no open episode"):
+            rb2.add(2, 2.0, False, obs(0, 2))
+        return
+    for r in (rb, rb2):
+        r.add(2, 2.0, True, obs(0, 2))
+    b1, b2 = rb.get(rb.transition_indices()), rb2.get(rb2.transition_indices())
+    np.testing.assert_array_equal(b1.next_bbox, b2.next_bbox)
+    assert b2.rewards.tolist() == [1.0, 2.0] and (b2.bbox[1] * [16, 8, 16, 8]).tolist() == [0, 1, 1, 2]
