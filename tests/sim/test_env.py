@@ -163,10 +163,8 @@ def _pose_after(env, action, steps=1):
 ])
 def test_each_action_moves_the_uav_the_right_way(env, action, expect):
     fwd, right, up, dyaw = _pose_after(env, int(action))
-    cfg = env.config
-    step = cfg.speeds.horizontal_mps * cfg.action_duration_s
-    vstep = cfg.speeds.vertical_mps * cfg.action_duration_s
-    turn = math.radians(cfg.speeds.yaw_rate_dps) * cfg.action_duration_s
+    # the default speeds for 0.5 s with an ideal response: 2 m/s -> 1 m, 1 m/s -> 0.5 m, 45 deg/s -> 22.5 deg
+    step, vstep, turn = 1.0, 0.5, math.pi / 8
     want = {"forward": (step, 0, 0, 0), "right": (0, step, 0, 0), "left": (0, -step, 0, 0),
             "up": (0, 0, vstep, 0), "down": (0, 0, -vstep, 0), "yaw_right": (0, 0, 0, -turn),
             "yaw_left": (0, 0, 0, turn), "still": (0, 0, 0, 0)}[expect]
@@ -229,7 +227,7 @@ def test_velocity_lag_slows_the_response():
 @pytest.mark.parametrize("bad", [8, -1, 1.5, "6", True, None, np.array([1, 2])])
 def test_bad_actions_raise_value_error(env, bad):
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="action"):
+    with pytest.raises(ValueError, match=r"^action must be an integer in \[0, 7\], got "):
         env.step(bad)
 
 
