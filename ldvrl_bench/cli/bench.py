@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ldvrl_bench.cli.bench_deploy import pipeline_cmd, quantize_cmd
+from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
 bench_app = typer.Typer(no_args_is_help=True, help="Throughput and memory benchmarks.")
@@ -37,11 +38,14 @@ def env_cmd(
     obs_mode: str = typer.Option("depth", help="Observation mode: depth, rgb, depth+rgb, full."),
     as_json: bool = typer.Option(False, "--json", help="Print the result record as JSON."),
     out: Path | None = typer.Option(None, help="Also write the result record to this JSON file."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Env steps/s and frames/s, and the bare renderer's frames/s on the same scene and poses."""
     from ldvrl_bench.bench.env_bench import bench_env
     from ldvrl_bench.sim import EnvConfig
 
+    if out is not None:
+        check_new_file(out, force=force)
     cfg = EnvConfig()
     res = bench_env(steps=steps, seed=seed, config=cfg, obs_mode=obs_mode)
     if _emit("bench-env", res, {"env": cfg.to_dict(), "obs_mode": obs_mode}, seed, out, as_json):
@@ -61,10 +65,13 @@ def replay_cmd(
     seed: int = typer.Option(0, help="Seed of the random observations, actions and sampling."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     out: Path | None = typer.Option(None, help="Also write the result record to this JSON file."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Replay-buffer memory (bytes held, RSS growth) and sample throughput for a full buffer."""
     from ldvrl_bench.agents.speed import bench_replay
 
+    if out is not None:
+        check_new_file(out, force=force)
     res = bench_replay(capacity=capacity, input_kind=input_kind, seed=seed)
     if _emit("bench-replay", res, {"capacity": capacity, "input_kind": input_kind}, seed, out, as_json):
         return

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from ldvrl_runtime.fileio import check_new_folder
+
 
 def _csv_list(text: str | None, what: str) -> list[str] | None:
     if text is None:
@@ -30,12 +32,15 @@ def pipeline_cmd(
     rounds: int = typer.Option(4, min=1, help="Alternating rounds (rows take turns; samples pooled)."),
     floor: bool = typer.Option(True, "--floor/--no-floor", help="Measure the GEMM/bandwidth floor too."),
     seed: int = typer.Option(0, min=0, help="Seed of the untrained networks and YOLO weights."),
+    force: bool = typer.Option(False, "--force", help="Write into an --out folder that already holds files."),
 ) -> None:
     """Time one tracking decision (5 frames in, action out) for each pipeline of the paper's Fig. 1, on ONNX
     Runtime and torch eager, with per-stage latency and this CPU's floor. Networks are untrained (latency only)."""
     from ldvrl_bench.bench.pipeline import PipelineTiming, pipeline_rows, run_pipeline_bench, write_outputs
     from ldvrl_runtime.provenance import result_record
 
+    if out is not None:
+        check_new_folder(out, force=force)
     rows = pipeline_rows(_csv_list(pipelines, "--pipelines"), _csv_list(backends, "--backends") or [],
                          _csv_list(detector_backends, "--detector-backends"))
     timing = PipelineTiming(min_time_s=min_time, rounds=rounds)
@@ -77,6 +82,7 @@ def quantize_cmd(
     out: Path | None = typer.Option(None, "--out", help="Write the result record (quantize.json) into this directory."),
     models_out: Path | None = typer.Option(None, "--models-out", help="Keep the variants' .onnx files here."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    force: bool = typer.Option(False, "--force", help="Write into --out / --models-out folders that hold files."),
 ) -> None:
     """int8 (static QDQ, calibrated on recorded states; dynamic), fp16 and bf16 variants of the policy beside fp32:
     latency on one decision and action agreement with fp32 on held-out recorded states."""
@@ -86,7 +92,9 @@ def quantize_cmd(
 
     model = model if model is not None else shipped_file("dqn.onnx")
     run = run if run is not None else shipped_file("dqn-depth-stack.pt")
-
+    for folder, option in ((out, "--out"), (models_out, "--models-out")):
+        if folder is not None:
+            check_new_folder(folder, force=force, option=option)
     res = run_quantize(model, run, calib_states=calib_states, test_states=test_states, threads=threads,
                        min_time_s=min_time, out_dir=models_out)
     record = result_record("bench-quantize", res, config={"model": str(model), "run": str(run), "threads": threads,

@@ -56,17 +56,14 @@ def detect(
     from ldvrl_bench.bench.frames_sample import default_sample
     from ldvrl_runtime.cli_errors import UsageError
     from ldvrl_runtime.detectors.yolo_layout import parse_size
-    from ldvrl_runtime.fileio import check_new_file, write_json_atomic
+    from ldvrl_runtime.fileio import check_new_file, check_new_folder, write_json_atomic
     from ldvrl_runtime.provenance import result_record, usable_cpus
 
     sample = sample or default_sample()
     if out is not None and not compare:
         check_new_file(out, force=force)
     if out is not None and compare:
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {out} is a file; --compare writes a folder")
-        if out.is_dir() and any(out.iterdir()) and not force:
-            raise ValueError(f"--out {out} already holds files; pass --force to write the comparison into it")
+        check_new_folder(out, force=force)
     try:
         timing = Timing(warmup=warmup, min_runs=min_runs, min_time_s=min_time, max_runs=max(max_runs, min_runs))
         n_threads = threads or usable_cpus()

@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ldvrl_runtime.fileio import check_new_folder
+
 
 def expand_runs(patterns: list[str]) -> tuple[list[Path], list[str]]:
     """Run directories named by ``patterns`` (paths or glob patterns the shell left unexpanded, such as
@@ -32,10 +34,12 @@ def plot(
     out: Path = typer.Option(..., "--out", help="Output directory for the PNGs and tables, e.g. out/figs."),
     window: int = typer.Option(10, min=1, help="Moving-average window in episodes."),
     success_steps: int | None = typer.Option(50, help="Reference line at this episode length (0 = none)."),
+    force: bool = typer.Option(False, "--force", help="Write into an --out folder that already holds files."),
 ) -> None:
     """Average episode length and return per epoch, mean and 95% band over seeds (Figs. 8-11)."""
     from ldvrl_bench.agents.plotting import plot_runs
 
+    check_new_folder(out, force=force)
     dirs, unmatched = expand_runs(runs)
     if not dirs:
         raise ValueError(f"no training runs: nothing matched {', '.join(unmatched)}")

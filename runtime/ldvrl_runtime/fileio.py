@@ -17,8 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_directory", "atomic_open", "check_new_file", "fsync_dir", "json_default", "write_bytes_atomic",
-           "write_json_atomic", "write_text_atomic"]
+__all__ = ["atomic_directory", "atomic_open", "check_new_file", "check_new_folder", "fsync_dir", "json_default",
+           "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 
 def _tmp_sibling(path: Path) -> Path:
@@ -78,6 +78,23 @@ def check_new_file(path: str | os.PathLike[str], *, force: bool, option: str = "
         raise ValueError(f"{option} {p} is a folder; name a file")
     if p.exists() and not force:
         raise ValueError(f"{option} {p} exists; pass --force to replace it")
+    return p
+
+
+def check_new_folder(path: str | os.PathLike[str], *, force: bool, option: str = "--out") -> Path:
+    """``path`` as a Path, after making sure that filling it replaces no user's files by accident.
+
+    A missing or empty folder is fine; a folder that already holds files needs ``force`` (the command then
+    replaces the files it writes, nothing else). Call it before the work.
+
+    Raises:
+        ValueError: ``path`` is an existing file, or a non-empty folder and ``force`` is False.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {p} is a file; name a folder")
+    if p.is_dir() and any(p.iterdir()) and not force:
+        raise ValueError(f"{option} {p} already holds files; pass --force to write into it")
     return p
 
 

@@ -202,4 +202,4 @@ def test_out_never_replaces_a_users_file_without_force(tmp_path, sample_path):
     res = runner.invoke(app, ["detect", "--compare", "--out", str(tmp_path)])  # holds mine.json
     assert res.exit_code == 2 and "already holds files; pass --force" in res.output
     res = runner.invoke(app, ["detect", "--compare", "--out", str(mine)])
-    assert res.exit_code == 2 and "is a file; --compare writes a folder" in res.output
+    assert res.exit_code == 2 and "is a file; name a folder" in res.output

@@ -159,3 +159,23 @@ def test_check_new_file_refuses_an_existing_file_unless_forced(tmp_path):
         check_new_file(tmp_path, force=True)
     assert str(e.value) == f"--out {tmp_path} is a folder; name a file"
     assert f.read_bytes() == b"user data"  # it only checks
+
+
+def test_check_new_folder_allows_missing_and_empty_and_refuses_files_and_full_folders(tmp_path):
+    from ldvrl_runtime.fileio import check_new_folder
+
+    assert check_new_folder(tmp_path / "new", force=False) == tmp_path / "new"
+    (tmp_path / "empty").mkdir()
+    assert check_new_folder(tmp_path / "empty", force=False) == tmp_path / "empty"
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "mine.txt").write_text("mine")
+    with pytest.raises(ValueError) as e:
+        check_new_folder(full, force=False, option="--models-out")
+    assert str(e.value) == f"--models-out {full} already holds files; pass --force to write into it"
+    assert check_new_folder(full, force=True) == full
+    a_file = tmp_path / "f.json"
+    a_file.write_text("{}")
+    with pytest.raises(ValueError) as e:
+        check_new_folder(a_file, force=True)
+    assert str(e.value) == f"--out {a_file} is a file; name a folder"
