@@ -157,11 +157,14 @@ def load_sample(path: str | os.PathLike[str] | None = None) -> FrameSample:
     check_not_pointer(p, "a frame sample", hint)
     if not p.is_file():
         raise FileNotFoundError(f"frame sample not found: {p}; record it with `{hint}`")
+    new_hint = regenerate_command("sample", path=p.with_name("sample.npz")).replace(" --force", "")
+    if not zipfile.is_zipfile(p):  # else numpy would suggest unpickling it
+        raise ValueError(f"{p} is not an .npz archive (a frame sample is one); record a sample with `{new_hint}`")
     try:
         with np.load(p, allow_pickle=False) as z:
             a = {k: z[k] for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"{p} is not a readable .npz sample ({exc}); re-record it with `{hint}`") from None
+        raise ValueError(f"{p} is not a readable .npz sample ({exc}); record a sample with `{new_hint}`") from None
     missing = {"depth_u8", "rgb", "seg", "bounding_box", "target_id", "max_depth_m", "meta"} - set(a)
     if missing:
         raise ValueError(f"{p} is not a detection sample: missing {sorted(missing)}; re-record with `{hint}`")

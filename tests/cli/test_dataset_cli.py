@@ -72,3 +72,14 @@ def test_shipped_sample_is_small_and_complete():
     s = load_sample()
     assert len(s) >= 64 and s.visible.mean() > 0.5
     assert s.meta["command"].startswith("ldvrl-bench dataset record")
+
+
+def test_info_on_a_file_that_is_no_npz_says_so_and_suggests_no_overwrite(tmp_path):
+    bad = tmp_path / "x.npz"
+    bad.write_text("not an archive")
+    res = runner.invoke(app, ["dataset", "info", str(bad)])
+    assert res.exit_code == 2
+    line = res.output.strip()
+    assert line.startswith(f"error: {bad} is not an .npz archive (a frame sample is one)")
+    assert "pickle" not in line and "--force" not in line and f"--out {tmp_path / 'sample.npz'}" in line
+    assert bad.read_text() == "not an archive"

@@ -203,3 +203,16 @@ def test_out_never_replaces_a_users_file_without_force(tmp_path, sample_path):
     assert res.exit_code == 2 and "already holds files; pass --force" in res.output
     res = runner.invoke(app, ["detect", "--compare", "--out", str(mine)])
     assert res.exit_code == 2 and "is a file; name a folder" in res.output
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--graph-opt", "max"], "error: graph optimisation must be one of ['all', 'basic', 'disable', 'extended'], "
+                             "got 'max'"),
+    (["--conf", "2"], "error: confidence threshold must be in [0, 1], got 2.0"),
+    (["--cfg", "nosuch.cfg"], "error: --cfg: YOLO-only option(s), but --method seg reads the segmentation mask "
+                              "(use --method yolov4-tiny or yolov4)"),
+])
+def test_seg_refuses_settings_it_would_ignore(args, message):
+    res = runner.invoke(app, ["detect", "--method", "seg", *args])
+    assert res.exit_code == 2
+    assert res.output.strip() == message

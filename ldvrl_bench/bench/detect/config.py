@@ -28,6 +28,7 @@ from ldvrl_runtime.detectors.registry import (
 )
 from ldvrl_runtime.detectors.yolo_layout import check_net_size
 from ldvrl_runtime.frames import INPUT_KINDS
+from ldvrl_runtime.ort_session import GRAPH_OPT_LEVELS
 from ldvrl_runtime.provenance import usable_cpus
 
 #: The registry's detectors, in the order the comparison tables list them.
@@ -108,6 +109,17 @@ class DetectConfig:
             raise ValueError(f"classes must be one of {SHIPPED_CLASSES} (the shipped cfgs), got {self.classes!r}")
         if self.weights is not None and self.cfg is None:
             raise ValueError("--weights needs --cfg (the cfg the weights belong to)")
+        if self.graph_optimization_level not in GRAPH_OPT_LEVELS:
+            raise ValueError(f"graph optimisation must be one of {sorted(GRAPH_OPT_LEVELS)}, "
+                             f"got {self.graph_optimization_level!r}")
+        if not 0.0 <= self.conf_threshold <= 1.0:
+            raise ValueError(f"confidence threshold must be in [0, 1], got {self.conf_threshold!r}")
+        if not self.is_yolo:  # the seg detector reads the mask: a YOLO file or setting would be silently ignored
+            given = [name for name, value in (("--cfg", self.cfg), ("--weights", self.weights), ("--onnx", self.onnx))
+                     if value is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: YOLO-only option(s), but --method seg reads the "
+                                 f"segmentation mask (use --method yolov4-tiny or yolov4)")
         check_net_size(*self.size)
 
     @property
