@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ldvrl_runtime.detectors.model_files import sha256_file
+from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.frames import obs_to_codes
 from ldvrl_runtime.io.recording import write_recording
 from ldvrl_runtime.provenance import result_record
@@ -78,9 +79,7 @@ def record_episodes(model: str, out: str | os.PathLike[str], *, episodes: int = 
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    dest = Path(out)
-    if dest.exists() and not force:
-        raise ValueError(f"{dest} exists: choose another --out or pass --force to overwrite it")
+    dest = check_new_file(out, force=force)
     act, q_of, env_config, recorder = _recorder(model)
     env = TrackingEnv(config=EnvConfig.from_dict(env_config), obs_mode="full")
     spec = env.frame_spec

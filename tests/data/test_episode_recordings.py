@@ -54,7 +54,7 @@ def test_a_servo_recording_holds_the_observations_and_actions_of_the_episode_run
 def test_an_existing_file_is_kept_unless_forced(tmp_path):
     out = tmp_path / "rec.npz"
     out.write_bytes(b"mine")
-    with pytest.raises(ValueError, match="exists: choose another --out or pass --force"):
+    with pytest.raises(ValueError, match="exists; pass --force to replace it"):
         record_episodes("servo", out, episodes=1)
     assert out.read_bytes() == b"mine"
 
