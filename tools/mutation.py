@@ -93,7 +93,78 @@ NOTES: dict[tuple[str, ...], tuple[str, str]] = {
         "equivalent", "axis=0 is np.stack's default"),
     ("frames", "self._frames.append(f.astype(self.dtype, copy=True))", "self._frames.append(f.astype(self.dtype, ))"): (
         "equivalent", "copy=True is astype's default"),
+    ("env", "reward, case = compute_reward(None if box is None else box, collided=collided, lost=lost,",
+     "reward, case = compute_reward(None if (box is None) and False else box, collided=collided, lost=lost,"): (
+        "equivalent", "`None if box is None else box` is `box` either way"),
+    # replay
+    ("replay", "self._cur_slot = -1  # slot of the current (not yet terminal) observation; -1 = no open episode"): (
+        "equivalent", "the sentinel is only ever compared `< 0` (and round-trips through the checkpoint as is)"),
+    ("replay", "self._cur_slot = -1 if (terminated or truncated) else nxt",
+     "self._cur_slot = -2 if (terminated or truncated) else nxt"): (
+        "equivalent", "the sentinel is only ever compared `< 0`"),
+    ("replay", "offsets = rng.integers(0, self._size, size=batch_size)",
+     "offsets = rng.integers(self._size, size=batch_size)"): (
+        "equivalent", "`integers(n, size=k)` is `integers(0, n, size=k)`: same stream, same draws"),
+    ("replay", "view = memoryview(cast(Any, out[:rows])).cast(\"B\")  # numpy's stubs do not declare the buffer "
+               "protocol"): (
+        "equivalent", "typing.cast returns its argument; readinto fills 'b' and 'B' byte views alike"),
+    # dqn
+    ("dqn", "self.target_q.requires_grad_(False)", "self.target_q.requires_grad_(True)"): (
+        "equivalent", "the target network only runs under torch.no_grad() and is not in the optimiser"),
+    ("dqn", "if rng.random() < exploration:", "if rng.random() <= exploration:"): (
+        "equivalent", "differs only when random() returns exactly `exploration` (p ~ 2**-53)"),
+    ("dqn", "self.optimizer.zero_grad(set_to_none=True)"): (
+        "equivalent", "every parameter gets a gradient each backward: zeroed or None, Adam takes the same step"),
+    ("dqn", "fused_adam: bool = True) -> None:", "fused_adam: bool = False) -> None:"): (
+        "equivalent", "fused and unfused Adam are the same update rule (common.make_adam); only speed differs"),
+    # ddpg
+    ("ddpg", "fused_adam: bool = True) -> None:", "fused_adam: bool = False) -> None:"): (
+        "equivalent", "fused and unfused Adam are the same update rule (common.make_adam); only speed differs"),
+    ("ddpg", "self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)",
+     "self.target_actor = copy.deepcopy(self.actor).requires_grad_(True)"): (
+        "equivalent", "the target networks only run under torch.no_grad() and are in no optimiser"),
+    ("ddpg", "self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)",
+     "self.target_critic = copy.deepcopy(self.critic).requires_grad_(True)"): (
+        "equivalent", "the target networks only run under torch.no_grad() and are in no optimiser"),
+    ("ddpg", "self.critic.requires_grad_(False)  # the actor step needs dQ/da only, not critic weight grads",
+     "self.critic.requires_grad_(True)  # the actor step needs dQ/da only, not critic weight grads"): (
+        "equivalent", "the critic grads the actor step would leave are cleared by the critic's zero_grad before "
+                      "its next step; the actor step itself is unchanged (only wasted work)"),
+    ("ddpg", "self.critic_optimizer.zero_grad(set_to_none=True)"): (
+        "equivalent", "every parameter gets a gradient each backward: zeroed or None, Adam takes the same step"),
+    ("ddpg", "self.actor_optimizer.zero_grad(set_to_none=True)"): (
+        "equivalent", "every parameter gets a gradient each backward: zeroed or None, Adam takes the same step"),
+    ("ddpg", "a = self.scores(obs) + rng.normal(0.0, std, size=self.n_actions).astype(np.float32)",
+     "a = self.scores(obs) - rng.normal(0.0, std, size=self.n_actions).astype(np.float32)"): (
+        "equivalent", "N(0, std) noise is symmetric: adding or subtracting it gives the same distribution"),
+    ("ddpg", "a = rng.uniform(-1.0, 1.0, size=self.n_actions).astype(np.float32)",
+     "a = rng.uniform(-1.0, size=self.n_actions).astype(np.float32)"): (
+        "equivalent", "high=1.0 is rng.uniform's default"),
 }
+for _m, _line in (("ddpg", "self.actor_optimizer = make_adam(self.actor.parameters(), config.actor_lr, "
+                           "config.adam_eps, fused_adam)"),
+                  ("ddpg", "self.critic_optimizer = make_adam(self.critic.parameters(), config.critic_lr, "
+                           "config.adam_eps, fused_adam)")):
+    for _tail in ("None)", ")"):
+        NOTES[(_m, _line, _line.rsplit(", ", 1)[0] + ", " + _tail)] = (
+            "equivalent", "fused and unfused Adam are the same update rule (common.make_adam); only speed differs")
+for _m, _line in (("dqn", "self.optimizer = make_adam(self.q.parameters(), config.learning_rate, config.adam_eps, "
+                          "fused_adam)"),):
+    for _tail in ("None)", ")"):
+        NOTES[(_m, _line, _line.rsplit(", ", 1)[0] + ", " + _tail)] = (
+            "equivalent", "fused and unfused Adam are the same update rule (common.make_adam); only speed differs")
+for _enc in ("encoding=None", "", "encoding=\"UTF-8\""):
+    NOTES[("replay", "meta.write_text(json.dumps(self._meta()), encoding=\"utf-8\")",
+           f"meta.write_text(json.dumps(self._meta()), {_enc})")] = (
+        "equivalent", "json.dumps writes ASCII (ensure_ascii): every codec reads it the same; 'UTF-8' is 'utf-8'")
+for _enc in ("encoding=None", "encoding=\"UTF-8\""):
+    NOTES[("replay", "meta = json.loads(meta_p.read_text(encoding=\"utf-8\"))",
+           f"meta = json.loads(meta_p.read_text({_enc}))")] = (
+        "equivalent", "the file is the ASCII JSON save() wrote: every codec reads it the same")
+for _ap in ("allow_pickle=None", "", "allow_pickle=True"):
+    NOTES[("replay", "np.save(fh, getattr(self, name)[:rows], allow_pickle=False)",
+           f"np.save(fh, getattr(self, name)[:rows], {_ap})")] = (
+        "equivalent", "allow_pickle only matters for object arrays; the replay's arrays are numeric")
 _OBS_TO_CODES = "codes = quantize_depth(raw, spec.max_depth_m) if spec.input_kind == \"depth\" else np.array(raw, "
 for _tail in ("dtype=None)", ")"):
     NOTES[("frames", _OBS_TO_CODES + "dtype=np.uint8)", _OBS_TO_CODES + _tail)] = (
@@ -253,11 +324,25 @@ def all_results(stage: Path) -> dict[str, str]:
     return out
 
 
-def mutant_diff(stage: Path, name: str) -> str:
-    res = subprocess.run([mutmut_exe(), "show", name], cwd=stage, env=stage_env(), capture_output=True, text=True)
-    lines = [ln for ln in res.stdout.splitlines()
-             if ln[:1] in "+-" and not ln.startswith(("+++", "---"))]
-    return "\n".join(lines)
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import find_mutant, get_diff_for_mutant
+out = {}
+for name in json.loads(sys.stdin.read()):
+    out[name] = get_diff_for_mutant(name, path=find_mutant(name).path)
+print(json.dumps(out))
+"""
+
+
+def mutant_diffs(stage: Path, names: list[str]) -> dict[str, str]:
+    """The changed lines of each mutant (what `mutmut show` prints), read in one process for all of them."""
+    if not names:
+        return {}
+    res = subprocess.run([sys.executable, "-c", _DIFFS], cwd=stage, env=stage_env(), input=json.dumps(names),
+                         capture_output=True, text=True, check=True)
+    diffs = json.loads(res.stdout.strip().splitlines()[-1])
+    return {n: "\n".join(ln for ln in d.splitlines() if ln[:1] in "+-" and not ln.startswith(("+++", "---")))
+            for n, d in diffs.items()}
 
 
 def note_for(module: str, diff: str) -> tuple[str, str] | None:
@@ -280,6 +365,8 @@ def matches(module: Module, mutant: str) -> bool:
 
 def score_modules(stage: Path, modules: list[Module], seconds: dict[str, float]) -> list[ModuleScore]:
     results = all_results(stage)
+    diffs = mutant_diffs(stage, [n for n, st in results.items() if st == "survived"
+                                 and any(matches(m, n) for m in modules)])
     scores = []
     for m in modules:
         ms = ModuleScore(m.name, m.path, seconds=seconds.get(m.name))
@@ -288,7 +375,7 @@ def score_modules(stage: Path, modules: list[Module], seconds: dict[str, float])
                 continue
             ms.counts[status] = ms.counts.get(status, 0) + 1
             if status not in ("killed", "timeout"):
-                diff = mutant_diff(stage, mutant) if status == "survived" else ""
+                diff = diffs.get(mutant, "")
                 s = Survivor(mutant, status, diff)
                 note = note_for(m.name, diff) if diff else None
                 if note:
@@ -393,6 +480,18 @@ def main(argv: list[str] | None = None) -> int:
     seconds: dict[str, float] = {}
     timings_file = stage / "timings.json"
 
+    store = stage.parent / "mutation-results"  # per module, so module-by-module runs add up to one table
+    store.mkdir(parents=True, exist_ok=True)
+
+    def score_and_store(ms: list[Module]) -> list[ModuleScore]:
+        scored = score_modules(stage, ms, seconds)
+        for sc in scored:
+            if sc.total:
+                record = {**asdict(sc), "measured": time.strftime("%Y-%m-%d %H:%M")}
+                (store / f"{sc.name}.json").write_text(json.dumps(record, indent=2))
+        return scored
+
+    scores: list[ModuleScore] = []
     if not args.report_only:
         if not (args.resume and stage.exists()):
             build_stage(stage, staged_config(mutmut_config()))
@@ -412,16 +511,11 @@ def main(argv: list[str] | None = None) -> int:
                 tail = (stage / f"mutmut-{m.name}.log").read_text()[-1500:]
                 print(f"error: mutmut failed on {m.name}:\n{tail}", file=sys.stderr)
                 return 1
-    elif timings_file.exists():
-        seconds = json.loads(timings_file.read_text())
-
-    scores = score_modules(stage, modules, seconds)
-    store = stage.parent / "mutation-results"  # per module, so module-by-module runs add up to one table
-    store.mkdir(parents=True, exist_ok=True)
-    for sc in scores:
-        if sc.total:
-            record = {**asdict(sc), "measured": time.strftime("%Y-%m-%d %H:%M")}
-            (store / f"{sc.name}.json").write_text(json.dumps(record, indent=2))
+            scores += score_and_store([m])  # stored at once: an interrupted run keeps what it finished
+    else:
+        if timings_file.exists():
+            seconds = json.loads(timings_file.read_text())
+        scores = score_and_store(modules)
     if args.json:
         print(json.dumps([{**asdict(s), "score": s.score} for s in scores], indent=2))
     else:
