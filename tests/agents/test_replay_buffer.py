@@ -76,6 +76,17 @@ def test_the_last_transition_is_evicted_when_its_slot_is_reused():
     assert b.rewards.tolist() == [2.0] and (b.bbox[0] * [16, 8, 16, 8]).tolist() == [1, 0, 2, 1]
 
 
+def test_sampling_is_uniform_over_the_live_transitions_after_wrapping():
+    rb = ReplayBuffer(8, SPEC, obs_slots=30)
+    fill(rb, [5, 5, 3])  # 13 transitions into 8: the tail has wrapped to ring index 5
+    live = rb.transition_indices()
+    assert live.tolist() == [5, 6, 7, 0, 1, 2, 3, 4]
+    b = rb.sample(1600, np.random.default_rng(0))
+    counts = {int(i): int(n) for i, n in zip(*np.unique(b.indices, return_counts=True), strict=True)}
+    assert set(counts) == set(live.tolist())  # every live transition, and nothing else, is drawn
+    assert all(140 <= n <= 260 for n in counts.values())  # ~200 each (binomial sd 13; fixed seed)
+
+
 def test_slot_eviction_when_episodes_are_very_short():
     rb = ReplayBuffer(10, SPEC, obs_slots=12)
     fill(rb, [1] * 20)  # every transition ends an episode: 2 slots per transition
