@@ -108,6 +108,11 @@ NOTES: dict[tuple[str, ...], tuple[str, str]] = {
     ("replay", "view = memoryview(cast(Any, out[:rows])).cast(\"B\")  # numpy's stubs do not declare the buffer "
                "protocol"): (
         "equivalent", "typing.cast returns its argument; readinto fills 'b' and 'B' byte views alike"),
+    ("replay", "raise AssertionError(\"replay observation ring out of order\")"): (
+        "equivalent", "an invariant guard that sequential writes make unreachable (`pragma: no cover`)"),
+    ("replay", "idx = np.asarray(indices, dtype=np.int64)"): (
+        "equivalent", "on 64-bit platforms NumPy's default integer is int64: sampled and listed indices are int64 "
+                      "either way"),
     # dqn
     ("dqn", "self.target_q.requires_grad_(False)", "self.target_q.requires_grad_(True)"): (
         "equivalent", "the target network only runs under torch.no_grad() and is not in the optimiser"),
@@ -140,6 +145,16 @@ NOTES: dict[tuple[str, ...], tuple[str, str]] = {
     ("ddpg", "a = rng.uniform(-1.0, 1.0, size=self.n_actions).astype(np.float32)",
      "a = rng.uniform(-1.0, size=self.n_actions).astype(np.float32)"): (
         "equivalent", "high=1.0 is rng.uniform's default"),
+    # yolo
+    ("yolo", "f = cv2.resize(f, (g.new_w, g.new_h), interpolation=cv2.INTER_LINEAR)",
+     "f = cv2.resize(f, (g.new_w, g.new_h), )"): ("equivalent", "INTER_LINEAR is cv2.resize's default"),
+    ("yolo", "np.multiply(np.moveaxis(f, 2, 0), np.float32(1.0 / 255.0), out=region, casting=\"unsafe\")",
+     "np.multiply(np.moveaxis(f, 2, 0), np.float32(1.0 / 255.0), out=region, )"): (
+        "equivalent", "uint8 x float32 is float32, the out dtype: the default 'same_kind' casting allows it"),
+    ("yolo", "for raw, head in zip(outs, heads, strict=True):"): (
+        "equivalent", "the line above already refused len(outs) != len(heads): zip never sees unequal lengths"),
+    ("yolo", "g = self._geometry", "g = None"): (
+        "equivalent", "recomputes the same letterbox and refills the padding on every call: same blob, slower"),
 }
 for _m, _line in (("ddpg", "self.actor_optimizer = make_adam(self.actor.parameters(), config.actor_lr, "
                            "config.adam_eps, fused_adam)"),
@@ -283,7 +298,7 @@ class Survivor:
     mutant: str
     status: str
     diff: str
-    verdict: str = "unexplained"
+    verdict: str = "left"
     why: str = ""
 
 
@@ -345,6 +360,22 @@ def mutant_diffs(stage: Path, names: list[str]) -> dict[str, str]:
             for n, d in diffs.items()}
 
 
+#: What an unreviewed survivor most likely leaves untested, from the shape of its change (first match wins).
+GAP_PATTERNS: tuple[tuple[str, str], ...] = (
+    (r"^\+.*raise \w+\((None|\"XX|f?\"[^\"]*[A-Z]{4,})", "the error message is not pinned by a test"),
+    (r"^\+.*\"XX.*XX\"|^\+.*\"[A-Z_ <>()]{4,}\"", "a string (label, key or message) is not pinned by a test"),
+    (r"^\+.*(dtype=None|astype\(None\))|^-.*dtype=np\.\w+", "the output dtype is not asserted"),
+    (r"^-.*(<|>)=? ?\S.*\n\+.*(<=|>=|<|>)", "the boundary is not tested at its exact value"),
+)
+
+
+def gap_for(diff: str) -> str:
+    for pattern, why in GAP_PATTERNS:
+        if re.search(pattern, diff, flags=re.M):
+            return why
+    return "no test tells it from the original"
+
+
 def note_for(module: str, diff: str) -> tuple[str, str] | None:
     removed = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("-")]
     added = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+")]
@@ -380,6 +411,10 @@ def score_modules(stage: Path, modules: list[Module], seconds: dict[str, float])
                 note = note_for(m.name, diff) if diff else None
                 if note:
                     s.verdict, s.why = note
+                elif status == "survived":
+                    s.verdict, s.why = "left", gap_for(diff) + " (not reviewed one by one)"
+                else:
+                    s.verdict, s.why = "left", "no selected test calls the function"
                 ms.survivors.append(s)
         scores.append(ms)
     return scores
