@@ -83,6 +83,6 @@ def test_the_seed_makes_it_reproducible():
     ({"values": [1.0], "confidence": 0.0}, r"confidence must be in \(0, 1\), got 0.0"),
 ])
 def test_bad_arguments_name_the_value(kwargs, match):
-    values = kwargs.pop("values")
+    rest = {k: v for k, v in kwargs.items() if k != "values"}  # not pop: the parameter dict is shared across runs
     with pytest.raises(ValueError, match=match):
-        bootstrap_ci(values, **kwargs)
+        bootstrap_ci(kwargs["values"], **rest)
