@@ -148,3 +148,74 @@ def test_presets_and_validation():
                          ("gradient_steps", 0)]:
         with pytest.raises(ValueError, match=field):
             DDPGConfig(**{field: value})
+
+
+def test_presets_pin_every_tuned_value_and_keep_overrides():
+    t = DDPGConfig.tuned()
+    assert (t.preset, t.actor_lr, t.critic_lr, t.tau, t.max_grad_norm, t.precision, t.network.head_hidden) == (
+        "tuned", 1e-4, 1e-3, 0.005, 10.0, "bf16", (256,))
+    o = DDPGConfig.tuned(tau=0.1)
+    assert (o.tau, o.actor_lr, o.preset) == (0.1, 1e-4, "tuned")
+    p = DDPGConfig.paper(tau=0.99, gamma=0.5)
+    assert (p.tau, p.gamma, p.actor_lr) == (0.99, 0.5, 0.005)
+
+
+def test_validation_boundaries_and_both_learning_rates():
+    assert DDPGConfig(tau=1.0).tau == 1.0  # (0, 1]: 1 is in
+    assert DDPGConfig(exploration_noise=0.0).exploration_noise == 0.0  # >= 0: no noise is allowed
+    with pytest.raises(ValueError, match="critic_lr"):
+        DDPGConfig(critic_lr=0.0)
+    with pytest.raises(ValueError, match=r"^DDPGConfig\.tau must be in \(0, 1\], got 1\.5$"):
+        DDPGConfig(tau=1.5)
+    with pytest.raises(ValueError, match=r"^DDPGConfig\.exploration_noise must be >= 0, got -0\.1$"):
+        DDPGConfig(exploration_noise=-0.1)
+
+
+def test_optimisers_get_their_own_lr_and_eps_and_the_action_count_reaches_every_net():
+    agent = DDPGAgent(DDPGConfig(network=SMALL, actor_lr=1e-4, critic_lr=3e-3, adam_eps=1e-5), SPEC, n_actions=3)
+    a, c = agent.actor_optimizer.param_groups[0], agent.critic_optimizer.param_groups[0]
+    assert (a["lr"], a["eps"], c["lr"], c["eps"]) == (1e-4, 1e-5, 3e-3, 1e-5)
+    rng = np.random.default_rng(0)
+    assert agent.scores(_obs(rng)).shape == (3,)
+    assert agent.as_policy().n_actions == 3
+    q = agent.critic(torch.zeros(1, 2, 32, 32), torch.zeros(1, 4), torch.zeros(1, 3))
+    assert q.shape == (1,)
+    assert agent.n_updates == 0
+
+
+def test_random_action_is_uniform_float32_on_the_closed_unit_box():
+    agent = DDPGAgent(DDPGConfig(network=SMALL), SPEC)
+    rng = np.random.default_rng(0)
+    draws = np.stack([agent.random_action(rng)[1] for _ in range(500)])
+    assert draws.dtype == np.float32 and draws.shape == (500, 8)
+    # U(-1, 1): every draw inside, and 4000 draws reach within 0.01 of both ends (P(miss) = 0.995^4000 ~ 2e-9)
+    assert draws.min() >= -1.0 and draws.max() <= 1.0
+    assert draws.min() < -0.99 and draws.max() > 0.99
+    noisy = agent.act(_obs(rng), rng, 0.5)[1]
+    assert noisy.dtype == np.float32
+
+
+def test_gradient_clipping_scales_both_steps_by_the_hand_computed_norm():
+    """The closed-form agent with max_grad_norm 1: each network's whole gradient is scaled to norm 1.
+
+    Critic (dL/dq = q - y: -2.7 at s0, +1.0 at s1) grads over all its parameters:
+      b: -2.7 + 1.0 = -1.7;  w[0] = -2.7 * (0.5, -0.5) = (-1.35, 1.35);  w[1] = 1.0 * (1, 0);
+      m (dQ/dm = 2k(a - m)): m[0] = -2.7 * (-1, 1) = (2.7, -2.7);  m[1] = 1.0 * (2, 0);
+      k (dQ/dk = -|a - m|^2 = -0.5, -1): -2.7 * -0.5 + 1.0 * -1 = 0.35
+      |g|^2 = 2.89 + (1.8225 * 2 + 1) + (7.29 * 2 + 4) + 0.1225 = 26.2375
+      b <- 0 - 0.5 * (-1.7 / sqrt(26.2375))
+    Actor: dL/dmu = (mu - m[s]) (the 1/2 of the mean cancels the 2k): s0 (-1, 1), s1 (0.5, 0.5); |g| = sqrt(2.5)
+      mu(s0) <- (0, 0) - 0.1 * (-1, 1) / sqrt(2.5);  mu(s1) <- 0.5 - 0.1 * 0.5 / sqrt(2.5)
+    """
+    agent = _closed_form_agent()
+    object.__setattr__(agent, "config", DDPGConfig(network=SMALL, gamma=0.8, tau=0.25, max_grad_norm=1.0))
+    batch = hand_batch([0, 1], np.array([[0.5, -0.5], [1.0, 0.0]], np.float32), [1.0, -2.0], [0.0, 1.0], [2, 3])
+    out = agent.update(batch)
+    assert out["loss"] == pytest.approx(4.145, rel=1e-6)  # the loss is taken before the step
+    assert float(agent.critic.b.detach()) == pytest.approx(0.5 * 1.7 / 26.2375 ** 0.5, rel=1e-5)
+    step = 0.1 / 2.5 ** 0.5
+    np.testing.assert_allclose(agent.actor.scores.detach().numpy()[:2],
+                               [[step, -step], [0.5 - 0.5 * step, 0.5 - 0.5 * step]], rtol=1e-5)
+    assert agent.n_updates == 1
+    agent.update(batch)
+    assert agent.n_updates == 2

@@ -230,3 +230,60 @@ def test_double_targets_never_exceed_plain_ones_and_equal_them_when_the_nets_agr
     torch.testing.assert_close(dqn_targets(r, done, q_target, 0.9, next_q_online=q_target.clone()), plain)
     torch.testing.assert_close(plain[done == 1], r[done == 1])
     torch.testing.assert_close(double[done == 1], r[done == 1])
+
+
+def test_presets_pin_every_tuned_value_and_keep_overrides():
+    tuned = DQNConfig.tuned()
+    assert (tuned.preset, tuned.learning_rate, tuned.target_update_interval, tuned.double_dqn, tuned.loss,
+            tuned.max_grad_norm, tuned.exploration_fraction, tuned.precision, tuned.network.head_hidden) == (
+        "tuned", 2.5e-4, 500, True, "huber", 10.0, 0.3, "bf16", (256,))
+    # an override replaces one field and leaves the preset's others alone
+    t = DQNConfig.tuned(learning_rate=1e-3)
+    assert (t.learning_rate, t.loss, t.target_update_interval) == (1e-3, "huber", 500)
+    p = DQNConfig.paper(gamma=0.9, target_update_interval=7)
+    assert (p.gamma, p.target_update_interval, p.learning_rate) == (0.9, 7, 0.005)
+
+
+def test_validation_boundaries_are_inclusive_where_documented():
+    # accepted exactly at the edges: M = 1, epsilon 0 and 1, exploration_fraction 1
+    assert DQNConfig(target_update_interval=1).target_update_interval == 1
+    assert (DQNConfig(eps_start=0.0, eps_end=0.0).eps_start, DQNConfig(eps_start=1.0, eps_end=1.0).eps_end) == (
+        0.0, 1.0)
+    assert DQNConfig(exploration_fraction=1.0).exploration_fraction == 1.0
+    for bad in (0.0, 1.5, 2.0):  # (0, 1]: 0 is out, anything above 1 is out
+        with pytest.raises(ValueError, match=r"^DQNConfig\.exploration_fraction must be in \(0, 1\], got "
+                                             + str(bad) + "$"):
+            DQNConfig(exploration_fraction=bad)
+
+
+def test_epsilon_schedule_never_decays_over_less_than_one_episode():
+    # 0.5 * 2 episodes = a 1-episode decay: episode 1 is already at eps_end (1.0 + 1 * (0.1 - 1.0) = 0.1)
+    cfg = DQNConfig(eps_start=1.0, eps_end=0.1, exploration_fraction=0.5)
+    assert linear_epsilon(cfg, 1, 2) == pytest.approx(0.1)
+    # 0.25 * 2 = 0.5 episodes is floored at 1: episode 0 -> 1.0, episode 1 -> 0.1
+    cfg = DQNConfig(eps_start=1.0, eps_end=0.1, exploration_fraction=0.25)
+    assert (linear_epsilon(cfg, 0, 2), linear_epsilon(cfg, 1, 2)) == (1.0, pytest.approx(0.1))
+
+
+def test_counters_and_a_non_default_action_count():
+    agent = DQNAgent(DQNConfig(target_update_interval=2, network=SMALL, learning_rate=1e-3, adam_eps=1e-6), SPEC,
+                     n_actions=3)
+    assert (agent.n_updates, agent.n_target_syncs) == (0, 0)
+    group = agent.optimizer.param_groups[0]
+    assert (group["lr"], group["eps"]) == (1e-3, 1e-6)
+    o = {"depth_frames": np.zeros((2, 32, 32), np.float32), "bounding_box": np.zeros(4, np.float32)}
+    assert agent.outputs(o).shape == (3,)
+    assert agent.as_policy().n_actions == 3
+    rb = ReplayBuffer(100, SPEC)
+    rng = np.random.default_rng(0)
+    rb.start_episode(o)
+    for t in range(20):
+        rb.add(int(rng.integers(3)), 0.5, t == 19, o)
+    batch = rb.sample(8, rng)
+    agent.update(batch)
+    agent.update(batch)
+    agent.update(batch)
+    assert agent.n_updates == 3
+    for step in range(1, 7):  # syncs at steps 2, 4, 6
+        agent.on_train_step(step)
+    assert agent.n_target_syncs == 3
