@@ -568,3 +568,140 @@ def test_fixed_size_onnx_refuses_another_size(micro):
 def test_detection_type_and_box():
     d = Detection(1.0, 2.0, 5.0, 7.0, 0.5)
     np.testing.assert_array_equal(d.as_box(), np.array([1, 2, 5, 7], dtype=np.float32))
+
+
+# ---------------------------------------------------------------------- exact values at the edges (mutation gaps)
+#: one head, stride 32, one anchor 20x30, one class, a 64x32 network: a 1 x 2 grid
+ONE_HEAD = YoloLayout.from_anchors([[(20.0, 30.0)]], strides=[32], classes=1, channels=1, default_size=(64, 32),
+                                   source="one head")
+
+
+def _one_box(tx: float = 0.0) -> list[np.ndarray]:
+    """Anchor 0 at col 0 with objectness and class logits 10 (score sigmoid(10)^2), col 1 at -20."""
+    out = np.full((1, 6, 1, 2), -20.0, dtype=np.float32)
+    out[0, 0:4, 0, 0] = [tx, 0.0, 0.0, 0.0]
+    out[0, 4:6, 0, 0] = 10.0
+    return [out]
+
+
+def test_head_candidates_keep_a_score_exactly_at_the_threshold_with_their_dtypes():
+    # all logits 0: objectness = class probability = sigmoid(0) = 0.5, score 0.25 exactly = the default threshold
+    head = AnchorHead(np.array([[10.0, 20.0], [30.0, 6.0]], np.float32), 1, 1.0, 32)
+    raw = np.zeros((1, 12, 1, 2), np.float32)  # 2 anchors x (5 + 1) channels, grid 1 x 2 on a 64x32 input
+    for target in (None, 0):
+        xyxy, score, cls = head_candidates(raw, head, 64, 32, target, 0.25)
+        assert (xyxy.dtype, score.dtype, cls.dtype) == (np.float32, np.float32, np.int64)
+        # t = 0: centre of the cell, (col + 0.5) * 32 across, 0.5 * 32 down; the anchor's size
+        np.testing.assert_array_equal(xyxy, [[11, 6, 21, 26], [43, 6, 53, 26], [1, 13, 31, 19], [33, 13, 63, 19]])
+        np.testing.assert_array_equal(score, [0.25] * 4)
+        np.testing.assert_array_equal(cls, [0, 0, 0, 0])
+    xyxy, score, cls = head_candidates(raw, head, 64, 32, None, 0.2500001)
+    assert (xyxy.shape, score.shape, cls.shape) == ((0, 4), (0,), (0,))
+    assert (xyxy.dtype, score.dtype, cls.dtype) == (np.float32, np.float32, np.int64)
+    with pytest.raises(ValueError, match=r"^head output has 11 channels, expected 2 x \(5 \+ 1\)$"):
+        head_candidates(np.zeros((1, 11, 1, 2), np.float32), head, 64, 32, None, 0.25)
+
+
+def test_nms_top_k_keeps_the_best_k_and_returns_int64():
+    boxes = np.array([[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10]], np.float32)  # disjoint
+    scores = np.array([0.3, 0.9, 0.6], np.float32)
+    assert nms(boxes, scores, 0.1, 0.5).tolist() == [1, 2, 0]
+    assert nms(boxes, scores, 0.1, 0.5, top_k=1).tolist() == [1]
+    keep = nms(boxes, scores, 0.1, 0.5, top_k=2)
+    assert keep.dtype == np.int64 and keep.tolist() == [1, 2]
+    empty = nms(np.empty((0, 4), np.float32), np.empty((0,), np.float32), 0.1, 0.5)
+    assert empty.dtype == np.int64 and empty.shape == (0,)
+
+
+def test_letterbox_of_a_one_pixel_side_keeps_one_pixel_and_names_a_bad_size():
+    # 1x100 in 32x32: scale min(32 / 1, 32 / 100) = 0.32; round(0.32) = 0 -> at least 1 column; pad (32 - 1) // 2
+    g = letterbox(1, 100, 32, 32)
+    assert (g.net_w, g.net_h, g.new_w, g.new_h, g.pad_x, g.pad_y) == (32, 32, 1, 32, 15, 0)
+    g = letterbox(100, 1, 64, 32)  # scale min(0.64, 32) = 0.64: 64 x round(0.64) = 1 row, pad_y (32 - 1) // 2
+    assert (g.net_w, g.net_h, g.new_w, g.new_h, g.pad_x, g.pad_y) == (64, 32, 64, 1, 0, 15)
+    for w, h in [(0, 5), (5, 0)]:
+        with pytest.raises(ValueError, match=rf"^frame size must be positive, got {w}x{h}$"):
+            letterbox(w, h, 64, 32)
+
+
+def test_detector_option_boundaries_and_messages():
+    for conf in (0.0, 1.0):  # [0, 1]
+        assert _FakeBackend(ONE_HEAD, [], conf_threshold=conf).conf_threshold == conf
+    assert _FakeBackend(ONE_HEAD, [], nms_threshold=1.0).nms_threshold == 1.0  # (0, 1]
+    assert _FakeBackend(ONE_HEAD, [], max_depth_m=0.5).max_depth_m == 0.5  # any positive range
+    with pytest.raises(ValueError, match=r"^nms_threshold must be in \(0, 1\], got 1\.5$"):
+        _FakeBackend(ONE_HEAD, [], nms_threshold=1.5)
+    with pytest.raises(ValueError, match=r"^max_depth_m must be positive, got 0\.0$"):
+        _FakeBackend(ONE_HEAD, [], max_depth_m=0.0)
+
+
+def test_describe_reports_every_option_it_was_given():
+    det = _FakeBackend(ONE_HEAD, [], size=(96, 64), conf_threshold=0.3, nms_threshold=0.5, target_class=0,
+                       max_depth_m=12.0, pad_value=0.75)
+    d = det.describe()
+    assert {k: d[k] for k in ("cfg", "size", "classes", "target_class", "conf_threshold", "nms_threshold",
+                              "pad_value", "max_depth_m", "backend")} == {
+        "cfg": "one head", "size": "96x64", "classes": 1, "target_class": 0, "conf_threshold": 0.3,
+        "nms_threshold": 0.5, "pad_value": 0.75, "max_depth_m": 12.0, "backend": "fake"}
+    assert _FakeBackend(ONE_HEAD, [], target_class=None).describe()["target_class"] is None
+
+
+def test_frame_checks_accept_one_pixel_and_hint_only_at_the_other_kind():
+    depth = _FakeBackend(ONE_HEAD, [])
+    assert depth.check_frame(np.zeros((1, 1), np.float32)).shape == (1, 1)
+    with pytest.raises(ValueError, match=r"^fake expects an \(H, W\) floating-point depth frame in metres, got "
+                                         r"dtype uint8 shape \(4, 8\)$"):
+        depth.check_frame(np.zeros((4, 8), np.uint8))
+    with pytest.raises(ValueError, match=r"got dtype uint8 shape \(4, 8, 3\) \(a 3-channel frame: use an RGB cfg, "
+                                         r"channels=3\)$"):
+        depth.check_frame(np.zeros((4, 8, 3), np.uint8))
+    rgb_layout = YoloLayout.from_anchors([[(20.0, 30.0)]], [32], 1, 3, (64, 32))
+    rgb = _FakeBackend(rgb_layout, [])
+    assert rgb.check_frame(np.zeros((1, 1, 3), np.uint8)).shape == (1, 1, 3)
+    with pytest.raises(ValueError, match=r"^fake expects an \(H, W, 3\) uint8 RGB frame, got dtype uint8 shape "
+                                         r"\(4, 8, 4\)$"):
+        rgb.check_frame(np.zeros((4, 8, 4), np.uint8))
+    with pytest.raises(ValueError, match=r"shape \(4, 8\) \(a 1-channel frame: use a depth cfg, channels=1\)$"):
+        rgb.check_frame(np.zeros((4, 8), np.uint8))
+
+
+def test_postprocess_needs_a_frame_first_and_one_output_per_head():
+    det = _FakeBackend(ONE_HEAD, _one_box())
+    with pytest.raises(ValueError, match=r"^postprocess\(\) needs a frame preprocessed first$"):
+        det.postprocess(_one_box())
+    det.preprocess(np.zeros((32, 64), np.float32))
+    with pytest.raises(ValueError, match=r"^backend returned 0 outputs for 1 heads$"):
+        det.postprocess([])
+
+
+def test_a_new_frame_size_between_calls_gets_its_own_letterbox():
+    # net box: centre (0.5 * 32, 0.5 * 32) = (16, 16), anchor 20x30 -> (6, 1, 26, 31)
+    det = _FakeBackend(ONE_HEAD, _one_box())
+    for (fw, fh), want in [((64, 32), (6, 1, 26, 31)),      # the net's own size: no scaling
+                           ((128, 64), (12, 2, 52, 62)),    # scale 0.5, no padding: x 2
+                           ((32, 16), (3, 0.5, 13, 15.5)),  # scale 2: x 0.5
+                           ((64, 32), (6, 1, 26, 31))]:
+        found = det.detect(np.full((fh, fw), 4.0, np.float32))
+        assert found is not None and found.as_box().tolist() == pytest.approx(want, abs=1e-4)
+
+
+def test_a_box_entirely_in_the_side_padding_is_dropped():
+    # a 32x32 frame in the 64x32 net: pad_x 16. tx = -ln 3: sigmoid 0.25, cx = (0 + (0.25 - 0.5) + 0.5) * 32 = 8;
+    # anchor width 20: x (-2, 18) is partly in the frame; a 4-wide anchor: x (6, 10), all padding -> dropped
+    narrow = YoloLayout.from_anchors([[(4.0, 30.0)]], [32], 1, 1, (64, 32))
+    frame = np.full((32, 32), 4.0, np.float32)
+    assert _FakeBackend(narrow, _one_box(tx=-math.log(3.0))).detect(frame) is None
+    wide = _FakeBackend(ONE_HEAD, _one_box(tx=-math.log(3.0))).detect(frame)
+    assert wide is not None and wide.as_box().tolist() == pytest.approx((0, 1, 2, 31), abs=1e-4)  # 18 - 16 = 2
+
+
+def test_preprocess_resizes_linearly_and_normalises_by_its_own_depth_range():
+    # a 2x1 frame [0 m, 10 m] into the 64x32 net: scale 32. Linear resize samples source x = (x + 0.5) / 32 - 0.5
+    # (clamped at 0): dest 16 -> 0.015625 of the way, dest 31 -> 0.484375; over max_depth 10 m: the same fractions
+    det = _FakeBackend(ONE_HEAD, [], max_depth_m=10.0)
+    blob = det.preprocess(np.array([[0.0, 10.0]], np.float32))
+    row = blob[0, 0, 0]
+    assert row[0] == 0.0 and row[15] == 0.0 and row[63] == 1.0
+    assert row[16] == pytest.approx(0.015625, abs=1e-5) and row[31] == pytest.approx(0.484375, abs=1e-5)
+    # 5 m over 10 m (not the default 20 m)
+    assert det.preprocess(np.full((32, 64), 5.0, np.float32))[0, 0, 5, 5] == pytest.approx(0.5)
