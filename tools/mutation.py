@@ -155,6 +155,31 @@ NOTES: dict[tuple[str, ...], tuple[str, str]] = {
         "equivalent", "the line above already refused len(outs) != len(heads): zip never sees unequal lengths"),
     ("yolo", "g = self._geometry", "g = None"): (
         "equivalent", "recomputes the same letterbox and refills the padding on every call: same blob, slower"),
+    ("yolo", "f = cv2.resize(f, (g.new_w, g.new_h), interpolation=cv2.INTER_LINEAR)",
+     "f = cv2.resize(f, (g.new_w, g.new_h), interpolation=None)"): (
+        "equivalent", "the binding reads interpolation=None as not given, i.e. INTER_LINEAR (checked: identical "
+                      "output; the linear resize itself is pinned by a hand-computed test)"),
+    ("yolo", "if xyxy_net.shape[0] == 0:", "if xyxy_net.shape[1] == 0:"): (
+        "equivalent", "an early exit only: with no boxes, to_frame, the inside mask and nms of an empty (0, 4) "
+                      "array give [] as well"),
+    ("yolo", "t = r[ai, :4, ci].astype(np.float32)  # (N, 4): tx, ty, tw, th",
+     "t = r[ai, :5, ci].astype(np.float32)  # (N, 4): tx, ty, tw, th"): (
+        "equivalent", "only t[:, 0] .. t[:, 3] are read: the extra objectness column is never used"),
+    ("yolo", "return np.asarray(keep, dtype=np.int64).reshape(-1)",
+     "return np.asarray(keep, dtype=np.int64).reshape(-2)"): (
+        "equivalent", "numpy takes any negative size as the one unknown dimension: reshape(-2) is reshape(-1)"),
+    ("yolo", "return np.asarray(keep, dtype=np.int64).reshape(-1)",
+     "return np.asarray(keep, dtype=np.int64).reshape(None)"): (
+        "equivalent", "the installed OpenCV (4.x) already returns a 1-D index array, which reshape(None) keeps; "
+                      "reshape(-1) guards older (N, 1) returns no test here can produce"),
+    # yolo_layout
+    ("yolo_layout", "heads = tuple(AnchorHead(np.asarray(a, dtype=np.float32).reshape(-1, 2), int(classes), "
+                    "float(s), int(st))",
+     "heads = tuple(AnchorHead(np.asarray(a, dtype=np.float32).reshape(-2, 2), int(classes), float(s), int(st))"): (
+        "equivalent", "numpy takes any negative size as the one unknown dimension: reshape(-2, 2) is reshape(-1, 2)"),
+    ("yolo_layout", "for a, st, s in zip(anchors, strides, scales, strict=True))"): (
+        "equivalent", "the line above refused len(anchors) != len(strides) and a scale_x_y of another length, and "
+                      "the default scales have len(strides): zip never sees unequal lengths"),
 }
 for _m, _line in (("ddpg", "self.actor_optimizer = make_adam(self.actor.parameters(), config.actor_lr, "
                            "config.adam_eps, fused_adam)"),

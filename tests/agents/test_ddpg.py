@@ -219,3 +219,14 @@ def test_gradient_clipping_scales_both_steps_by_the_hand_computed_norm():
     assert agent.n_updates == 1
     agent.update(batch)
     assert agent.n_updates == 2
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_channels_last_reaches_every_trained_network(channels_last):
+    """channels_last (a speed option, same math) is applied to the actor, the critic and their targets."""
+    agent = DDPGAgent(DDPGConfig(network=SMALL, channels_last=channels_last), SPEC)
+    for net in (agent.actor, agent.critic, agent.target_actor, agent.target_critic):
+        convs = [p for p in net.parameters() if p.dim() == 4]
+        assert convs and all(p.is_contiguous(memory_format=torch.channels_last) for p in convs) is channels_last
+        # a channels_last conv weight with more than one input channel is not row-major contiguous
+        assert any(not p.is_contiguous() for p in convs) is channels_last

@@ -287,3 +287,11 @@ def test_counters_and_a_non_default_action_count():
     for step in range(1, 7):  # syncs at steps 2, 4, 6
         agent.on_train_step(step)
     assert agent.n_target_syncs == 3
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_channels_last_reaches_the_q_network(channels_last):
+    agent = DQNAgent(DQNConfig(network=SMALL, channels_last=channels_last), SPEC)
+    for net in (agent.q, agent.target_q):
+        convs = [p for p in net.parameters() if p.dim() == 4]
+        assert convs and any(not p.is_contiguous() for p in convs) is channels_last
