@@ -230,3 +230,14 @@ def test_channels_last_reaches_every_trained_network(channels_last):
         assert convs and all(p.is_contiguous(memory_format=torch.channels_last) for p in convs) is channels_last
         # a channels_last conv weight with more than one input channel is not row-major contiguous
         assert any(not p.is_contiguous() for p in convs) is channels_last
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_update_and_policy_feed_frames_in_the_configured_memory_format(channels_last):
+    agent = DDPGAgent(DDPGConfig(network=SMALL, channels_last=channels_last), SPEC)
+    assert agent.as_policy().channels_last is channels_last
+    seen: list[bool] = []
+    for net in (agent.actor, agent.critic, agent.target_actor, agent.target_critic):
+        net.register_forward_pre_hook(lambda _m, args: seen.append(not args[0].is_contiguous()))
+    agent.update(_replay(agent).sample(8, np.random.default_rng(0)))
+    assert len(seen) == 5 and all(s is channels_last for s in seen)  # target actor + critic, critic, actor + critic

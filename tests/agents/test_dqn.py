@@ -295,3 +295,14 @@ def test_channels_last_reaches_the_q_network(channels_last):
     for net in (agent.q, agent.target_q):
         convs = [p for p in net.parameters() if p.dim() == 4]
         assert convs and any(not p.is_contiguous() for p in convs) is channels_last
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_update_and_policy_feed_frames_in_the_configured_memory_format(channels_last):
+    agent = DQNAgent(DQNConfig(network=SMALL, channels_last=channels_last), SPEC)
+    assert agent.as_policy().channels_last is channels_last
+    seen: list[bool] = []
+    for net in (agent.q, agent.target_q):  # record, per forward, whether the frames came channels_last
+        net.register_forward_pre_hook(lambda _m, args: seen.append(not args[0].is_contiguous()))
+    agent.update(_replay().sample(8, np.random.default_rng(0)))
+    assert seen and all(s is channels_last for s in seen)
