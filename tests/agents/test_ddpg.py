@@ -241,3 +241,16 @@ def test_update_and_policy_feed_frames_in_the_configured_memory_format(channels_
         net.register_forward_pre_hook(lambda _m, args: seen.append(not args[0].is_contiguous()))
     agent.update(_replay(agent).sample(8, np.random.default_rng(0)))
     assert len(seen) == 5 and all(s is channels_last for s in seen)  # target actor + critic, critic, actor + critic
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_every_forward_of_an_update_runs_under_the_configured_autocast(precision):
+    agent = DDPGAgent(DDPGConfig(network=SMALL, precision=precision), SPEC)
+    seen: list[tuple[str, bool]] = []
+    for name in ("actor", "critic", "target_actor", "target_critic"):
+        getattr(agent, name).register_forward_pre_hook(
+            lambda _m, _a, name=name: seen.append((name, torch.is_autocast_enabled("cpu"))))
+    agent.update(_replay(agent).sample(8, np.random.default_rng(0)))
+    on = precision == "bf16"
+    # the targets' forward, the critic step's forward, then the actor step's actor and critic forwards
+    assert seen == [("target_actor", on), ("target_critic", on), ("critic", on), ("actor", on), ("critic", on)]

@@ -306,3 +306,14 @@ def test_update_and_policy_feed_frames_in_the_configured_memory_format(channels_
         net.register_forward_pre_hook(lambda _m, args: seen.append(not args[0].is_contiguous()))
     agent.update(_replay().sample(8, np.random.default_rng(0)))
     assert seen and all(s is channels_last for s in seen)
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_both_forwards_of_an_update_run_under_the_configured_autocast(precision):
+    agent = DQNAgent(DQNConfig(network=SMALL, precision=precision), SPEC)
+    seen: dict[str, bool] = {}
+    agent.q.register_forward_pre_hook(lambda _m, _a: seen.__setitem__("online", torch.is_autocast_enabled("cpu")))
+    agent.target_q.register_forward_pre_hook(
+        lambda _m, _a: seen.__setitem__("target", torch.is_autocast_enabled("cpu")))
+    agent.update(_replay().sample(8, np.random.default_rng(0)))
+    assert seen == {"online": precision == "bf16", "target": precision == "bf16"}
