@@ -172,6 +172,13 @@ NOTES: dict[tuple[str, ...], tuple[str, str]] = {
      "return np.asarray(keep, dtype=np.int64).reshape(None)"): (
         "equivalent", "the installed OpenCV (4.x) already returns a 1-D index array, which reshape(None) keeps; "
                       "reshape(-1) guards older (N, 1) returns no test here can produce"),
+    ("yolo", "cls_id = np.full(score.shape, target_class, dtype=np.int64)"): (
+        "equivalent", "target_class is a Python int (the detector stores int(target_class)): np.full gives NumPy's "
+                      "default integer, int64 on the 64-bit platforms we support, without being told"),
+    ("yolo", "raise ValueError(f\"a YOLO detector needs a 1-channel (depth) or 3-channel (RGB) network, got "
+             "{channels}\")"): (
+        "equivalent", "unreachable: YoloLayout.__post_init__ already refused any channel count but 1 or 3 with its "
+                      "own (tested) message"),
     # yolo_layout
     ("yolo_layout", "heads = tuple(AnchorHead(np.asarray(a, dtype=np.float32).reshape(-1, 2), int(classes), "
                     "float(s), int(st))",

@@ -705,3 +705,9 @@ def test_preprocess_resizes_linearly_and_normalises_by_its_own_depth_range():
     assert row[16] == pytest.approx(0.015625, abs=1e-5) and row[31] == pytest.approx(0.484375, abs=1e-5)
     # 5 m over 10 m (not the default 20 m)
     assert det.preprocess(np.full((32, 64), 5.0, np.float32))[0, 0, 5, 5] == pytest.approx(0.5)
+
+
+def test_to_frame_returns_float32_whatever_it_is_given():
+    g = letterbox(128, 72, 256, 160)  # scale 2, pad_y 8 (as above)
+    out = g.to_frame(np.array([[20.0, 18.0, 60.0, 58.0]], np.float64))
+    assert out.dtype == np.float32 and out.tolist() == [[10.0, 5.0, 30.0, 25.0]]
