@@ -77,9 +77,12 @@ def load_torch_file(path: Path, what: str = "model file") -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises UnpicklingError (unsafe), RuntimeError / EOFError (damage)
-        if isinstance(e, pickle.UnpicklingError) and "weights_only" in str(e).lower().replace(" ", "_"):
+        # torch says "Weights only load failed" for damage too; a refused object is an unsupported GLOBAL
+        if isinstance(e, pickle.UnpicklingError) and "GLOBAL" in str(e):
             raise ValueError(f"{what} {path} holds objects other than tensors and plain data: refused "
                              f"(loading it could run code)") from e
+        if isinstance(e, pickle.UnpicklingError):
+            raise ValueError(f"{what} is not a torch file, or is corrupt or truncated: {path}") from e
         raise ValueError(f"{what} is corrupt or truncated: {path} ({type(e).__name__}: {e})") from e
 
 

@@ -74,3 +74,13 @@ def test_model_round_trip_and_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="DQNConfig"):
         make_agent("ddpg", DQNConfig(), SPEC)
 
+
+
+def test_a_file_that_is_no_pickle_is_called_damaged_not_unsafe(tmp_path):
+    from ldvrl_bench.agents.model_io import load_torch_file
+
+    p = tmp_path / "garbage.pt"
+    p.write_text("garbage text, not a pickle")
+    with pytest.raises(ValueError) as e:
+        load_torch_file(p)
+    assert str(e.value) == f"model file is not a torch file, or is corrupt or truncated: {p}"
