@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from cli_output import one_line_error
 from typer.testing import CliRunner
 
 from ldvrl_bench.agents.evaluation import apply_env_overrides, baseline_source, model_source
@@ -29,12 +30,6 @@ runner = CliRunner(env={"COLUMNS": "250"})
 REQUIRED = {"as-trained", "new-worlds", "mirrored", "speed-1.0", "speed-2.0", "speed-2.5", "speed-change",
             "obstacles-x2", "near-path", "on-path", "stereo-depth", "box-noise", "frame-drop", "action-latency"}
 
-
-def one_line_error(res) -> str:
-    assert res.exit_code == 2, res.output
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.output
-    return lines[0]
 
 
 def test_the_suite_has_every_condition_the_issue_names():

@@ -3,6 +3,7 @@
 import importlib
 
 import pytest
+from cli_output import one_line_error
 from typer.testing import CliRunner
 
 from ldvrl_bench.cli import app
@@ -12,12 +13,6 @@ evaluate_cli = importlib.import_module("ldvrl_bench.cli.evaluate")  # the packag
 
 runner = CliRunner(env={"COLUMNS": "250"})
 
-
-def one_line_error(res) -> str:
-    assert res.exit_code == 2, res.output
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.output
-    return lines[0]
 
 
 def test_parse_seeds():

@@ -2,6 +2,7 @@
 
 import json
 
+from cli_output import one_line_error
 from typer.testing import CliRunner
 
 from ldvrl_bench.cli import app
@@ -113,13 +114,6 @@ def test_bench_replay_json():
     assert data["rss_delta_bytes"] > 0.5 * data["bytes"]  # the pages are really written
     assert data["sample_transitions_per_s"] > 0 and "machine" in data and "versions" in data
 
-
-def one_line_error(res) -> str:
-    """The CLI error style: exit 2 and exactly one line ``error: ...``, no traceback."""
-    assert res.exit_code == 2, res.output
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in res.output, res.output
-    return lines[0]
 
 
 def test_train_out_must_be_a_run_directory(tmp_path):
