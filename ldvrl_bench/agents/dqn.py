@@ -11,6 +11,10 @@ Algorithm 1, as run by :func:`ldvrl_bench.agents.training.train`:
 
 Options that depart from the paper (all off in the paper preset): Double DQN targets
 (y = r + gamma * Q'(s', argmax_a Q(s', a))), Huber loss, gradient-norm clipping, bf16 autocast.
+Off in both presets (issue 10's candidates, kept only if the ablation shows they help): n-step returns
+(y = r_t + ... + gamma^(k-1) r_{t+k-1} + gamma^k (1 - done) Q'(s_{t+k}, a*), k <= n; the replay sums them,
+:mod:`ldvrl_bench.agents.replay`) and a dueling Q head (:class:`ldvrl_bench.agents.networks.QNetwork`).
+With both off, training is bit-identical to the code before they existed (``tests/agents/test_dqn_options.py``).
 """
 
 from __future__ import annotations
@@ -63,11 +67,20 @@ class DQNConfig(OffPolicyConfig):
     """Double DQN targets (departure from the paper)"""
     loss: str = "mse"
     """TD loss: "mse" (paper) or "huber" (departure)"""
+    n_step: int = 1
+    """n-step returns: bootstrap after n rewards (1 = Algorithm 1's one-step target; departure when > 1;
+    the sum stops early at a terminal or the episode's end)"""
+    dueling: bool = False
+    """dueling Q head, Q = V(s) + A(s, a) - mean_a A (departure; False = the paper's single linear head)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.loss not in LOSSES:
             raise ValueError(f"DQNConfig.loss must be one of {LOSSES}, got {self.loss!r}")
+        if not isinstance(self.n_step, int) or isinstance(self.n_step, bool) or self.n_step < 1:
+            raise ValueError(f"DQNConfig.n_step must be an integer >= 1, got {self.n_step!r}")
+        if not isinstance(self.dueling, bool):
+            raise ValueError(f"DQNConfig.dueling must be true or false, got {self.dueling!r}")
         self.check_positive("learning_rate")
         if not isinstance(self.target_update_interval, int) or self.target_update_interval < 1:
             raise ValueError(f"DQNConfig.target_update_interval must be an integer >= 1, "
@@ -97,15 +110,15 @@ class DQNConfig(OffPolicyConfig):
 
 
 
-def dqn_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor, gamma: float,
-                next_q_online: torch.Tensor | None = None) -> torch.Tensor:
+def dqn_targets(rewards: torch.Tensor, terminated: torch.Tensor, next_q_target: torch.Tensor,
+                gamma: float | torch.Tensor, next_q_online: torch.Tensor | None = None) -> torch.Tensor:
     """TD targets of Algorithm 1: y = r + gamma * (1 - done) * Q'(s', a*).
 
     Args:
-        rewards: (B,) rewards.
+        rewards: (B,) rewards (n-step: the discounted k-step sums).
         terminated: (B,) 1.0 where s' is terminal.
         next_q_target: (B, A) target-network Q-values of s'.
-        gamma: discount.
+        gamma: discount; a (B,) tensor of per-transition discounts gamma^k for n-step returns.
         next_q_online: (B, A) online Q-values of s'; if given, a* = argmax of these (Double DQN), else
             a* = argmax of ``next_q_target`` (the paper's max).
 
@@ -147,7 +160,8 @@ class DQNAgent(GreedyActing):
         self.config = config
         self.spec = spec
         self.n_actions = n_actions
-        self.q = prepare_module(QNetwork(spec, config.network, n_actions), config.channels_last)
+        self.q = prepare_module(QNetwork(spec, config.network, n_actions, dueling=config.dueling),
+                                config.channels_last)
         self.target_q = copy.deepcopy(self.q)
         self.target_q.requires_grad_(False)
         self.optimizer = make_adam(self.q.parameters(), config.learning_rate, config.adam_eps, fused_adam)
@@ -184,13 +198,24 @@ class DQNAgent(GreedyActing):
     # ------------------------------------------------------------------------------------- learning
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step on ``batch``; returns {"loss", "q_mean"}."""
+        """One gradient step on ``batch``; returns {"loss", "q_mean"}.
+
+        Raises:
+            ValueError: an n-step config given one-step batches, or the reverse (a replay built without
+                this config's ``n_step``).
+        """
         cfg = self.config
+        if (batch.discounts is not None) != (cfg.n_step > 1):
+            raise ValueError(f"DQNConfig.n_step={cfg.n_step} but the batch is "
+                             f"{'n-step' if batch.discounts is not None else 'one-step'}: build the replay with "
+                             f"ReplayBuffer(..., n_step={cfg.n_step}, gamma={cfg.gamma})")
         t = batch_to_tensors(batch, cfg.channels_last)
         with torch.no_grad(), autocast(cfg.precision):
             next_q_target = self.target_q(t["next_frames"], t["next_bbox"]).float()
             next_q_online = self.q(t["next_frames"], t["next_bbox"]).float() if cfg.double_dqn else None
-        y = dqn_targets(t["rewards"], t["terminated"], next_q_target, cfg.gamma, next_q_online)
+        # n-step batches carry their own gamma^k; one-step ones use gamma (the exact same arithmetic as before)
+        gamma: float | torch.Tensor = cfg.gamma if batch.discounts is None else torch.from_numpy(batch.discounts)
+        y = dqn_targets(t["rewards"], t["terminated"], next_q_target, gamma, next_q_online)
         with autocast(cfg.precision):
             q_all = self.q(t["frames"], t["bbox"]).float()
         q_sa = q_all.gather(1, t["actions"].long().unsqueeze(1)).squeeze(1)

@@ -11,7 +11,8 @@ concatenated with the 4 normalised bounding-box coordinates. Two interchangeable
 
 Heads on top of ``concat(state, bbox)``:
 
-* :class:`QNetwork` (DQN): 8 Q-values.
+* :class:`QNetwork` (DQN): 8 Q-values; with ``dueling=True`` (a DQN option, off in both presets) a
+  value stream V(s) and an advantage stream A(s, a), Q = V + A - mean_a A (Wang et al. 2016).
 * :class:`DeterministicActor` (DDPG/TD3): 8 action scores in [-1, 1] (tanh); the executed action is
   their argmax.
 * :class:`Critic` (DDPG/TD3/SAC): Q(s, a) for an 8-d action vector.
@@ -218,14 +219,36 @@ class _EncoderHead(nn.Module):
 
 
 class QNetwork(_EncoderHead):
-    """DQN's Q-network: (frames, bbox) -> Q-values of the ``n_actions`` actions (paper Figs. 6-7)."""
+    """DQN's Q-network: (frames, bbox) -> Q-values of the ``n_actions`` actions (paper Figs. 6-7).
 
-    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS) -> None:
+    Args:
+        spec: input frames.
+        config: encoder and head sizes.
+        n_actions: number of Q-values.
+        dueling: a dueling head (Wang et al. 2016): ``head`` becomes the advantage stream A(s, .) and a
+            second stream of the same hidden widths, ``value_head``, gives V(s); Q = V + A - mean(A).
+            Subtracting the mean makes V and A identifiable. False (the paper's single head) builds
+            exactly the modules it always did, so a seeded network is unchanged.
+    """
+
+    def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS,
+                 dueling: bool = False) -> None:
         super().__init__(spec, config, n_actions)
         self.n_actions = n_actions
+        self.dueling = bool(dueling)
+        self.value_head: nn.Sequential | None = None
+        if self.dueling:
+            self.value_head, _ = _mlp(self.encoder.out_dim + BBOX_DIM, (*config.head_hidden, 1),
+                                      last_activation=False)
 
     def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
-        return self.run_head(self.features(frames, bbox))
+        x = self.features(frames, bbox)
+        if self.value_head is None:
+            return self.run_head(x)
+        advantage = self.run_head(x)
+        with torch.autocast("cpu", enabled=False):
+            value = self.value_head(x.float())
+        return value + advantage - advantage.mean(dim=1, keepdim=True)
 
 
 class DeterministicActor(_EncoderHead):

@@ -22,6 +22,15 @@ Observations go in through :func:`ldvrl_runtime.frames.obs_to_codes` and batches
 :func:`ldvrl_runtime.frames.codes_to_input` / ``normalize_bbox``: the same module as THE preprocessing
 (``obs_to_arrays``) that acting, export and serving use, equal to it within the uint8 bound.
 
+**n-step returns** (``n_step`` > 1, DQN's ``--set n_step=N``; default 1 = Algorithm 1's one-step
+transitions, sampled exactly as before): a sampled transition t yields
+R = r_t + gamma r_{t+1} + ... + gamma^(k-1) r_{t+k-1}, the bootstrap state s_{t+k} and
+``discounts`` = gamma^k, where k <= n stops early at a stored terminal (no bootstrap: ``terminated``),
+at the episode's end (time limit: bootstrap from its last s'), or at the newest stored step of the open
+episode. Transitions follow each other in the ring exactly when the s of one is the slot after the s of
+the other (a new episode starts in a fresh slot), so the sum never crosses an episode boundary. The
+returns are uncorrected for the behaviour policy (as in Rainbow, Hessel et al. 2018).
+
 Checkpoints (:meth:`ReplayBuffer.save`) hold only the filled part of each array: a run that has
 stored 500 transitions writes ~23 MB, not the 507 MB of the whole preallocated ring. :meth:`load` reads
 the files straight into the preallocated arrays (no second copy), so resuming does not double memory.
@@ -58,6 +67,9 @@ class Batch:
         next_frames: like ``frames`` for s'.
         next_bbox: like ``bbox`` for s'.
         indices: (B,) int64 transition-ring indices (for tests and diagnostics).
+        discounts: (B,) float32 gamma^k of the bootstrap from s' (an n-step replay: ``rewards`` are then
+            the k-step discounted sums and s' the state k steps on); None for one-step transitions,
+            whose discount is the agent's gamma.
     """
 
     frames: np.ndarray
@@ -68,6 +80,7 @@ class Batch:
     next_frames: np.ndarray
     next_bbox: np.ndarray
     indices: np.ndarray
+    discounts: np.ndarray | None = None
 
 
 class ReplayBuffer:
@@ -83,18 +96,26 @@ class ReplayBuffer:
         action_shape: () for a discrete action id (stored int64), (k,) for a float32 action vector
             (DDPG's 8 scores).
         obs_slots: observation slots; default ``capacity + capacity // 10 + 1``.
+        n_step: sample n-step returns (see module doc); 1 = one-step transitions (Algorithm 1).
+        gamma: the discount of the n-step sums (required, and only used, when ``n_step`` > 1).
     """
 
     def __init__(self, capacity: int, spec: FrameSpec, *, action_shape: tuple[int, ...] = (),
-                 obs_slots: int | None = None) -> None:
+                 obs_slots: int | None = None, n_step: int = 1, gamma: float | None = None) -> None:
         if not isinstance(capacity, (int, np.integer)) or isinstance(capacity, bool) or capacity < 1:
             raise ValueError(f"ReplayBuffer capacity must be an integer >= 1, got {capacity!r}")
         if obs_slots is None:
             obs_slots = int(capacity) + int(capacity) // 10 + 1
         if not isinstance(obs_slots, (int, np.integer)) or obs_slots < 2:
             raise ValueError(f"ReplayBuffer obs_slots must be an integer >= 2, got {obs_slots!r}")
+        if not isinstance(n_step, (int, np.integer)) or isinstance(n_step, bool) or n_step < 1:
+            raise ValueError(f"ReplayBuffer n_step must be an integer >= 1, got {n_step!r}")
+        if n_step > 1 and (gamma is None or not 0.0 <= gamma <= 1.0):
+            raise ValueError(f"ReplayBuffer with n_step={n_step} needs a discount gamma in [0, 1], got {gamma!r}")
         self.capacity = int(capacity)
         self.obs_slots = int(obs_slots)
+        self.n_step = int(n_step)
+        self.gamma = None if gamma is None else float(gamma)
         self.spec = spec
         self.action_shape = tuple(int(v) for v in action_shape)
         frame_shape: tuple[int, ...] = (spec.n_frames, spec.height, spec.width)
@@ -197,8 +218,10 @@ class ReplayBuffer:
         return (self._tail + np.arange(self._size)) % self.capacity
 
     def get(self, indices: np.ndarray) -> Batch:
-        """The transitions at the given ring indices (must be live), as a Batch."""
+        """The transitions at the given ring indices (must be live), as a Batch (n-step if ``n_step`` > 1)."""
         idx = np.asarray(indices, dtype=np.int64)
+        if self.n_step > 1:
+            return self._get_n_step(idx)
         s = self.s_slot[idx]
         n = (s + 1) % self.obs_slots
         w, h = self.spec.width, self.spec.height
@@ -211,6 +234,44 @@ class ReplayBuffer:
             next_frames=codes_to_input(self.frames[n], self.spec),
             next_bbox=normalize_bbox(self.boxes[n], w, h),
             indices=idx,
+        )
+
+    def _n_step_ends(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each transition t at ``indices``: (ring index of the last transition summed, k, the k-step
+        discounted reward sum in float64), stopping at a terminal, an episode's end or the newest step."""
+        idx = np.asarray(indices, dtype=np.int64)
+        gamma = float(self.gamma if self.gamma is not None else 1.0)
+        pos = (idx - self._tail) % self.capacity  # place in the live, oldest-first order
+        last = idx.copy()
+        k = np.ones(len(idx), dtype=np.int64)
+        ret = self.rewards[idx].astype(np.float64)
+        alive = ~self.terminated[idx]
+        for j in range(1, self.n_step):
+            nxt = (last + 1) % self.capacity
+            # the next ring entry continues the episode iff it is live and its s is the slot of our s'
+            ok = alive & (pos + j < self._size) & (self.s_slot[nxt] == (self.s_slot[last] + 1) % self.obs_slots)
+            ret += np.where(ok, gamma ** j * self.rewards[nxt].astype(np.float64), 0.0)
+            last = np.where(ok, nxt, last)
+            k += ok
+            alive = ok & ~self.terminated[nxt]
+        return last, k, ret
+
+    def _get_n_step(self, idx: np.ndarray) -> Batch:
+        last, k, ret = self._n_step_ends(idx)
+        gamma = float(self.gamma if self.gamma is not None else 1.0)
+        s = self.s_slot[idx]
+        n = (self.s_slot[last] + 1) % self.obs_slots
+        w, h = self.spec.width, self.spec.height
+        return Batch(
+            frames=codes_to_input(self.frames[s], self.spec),
+            bbox=normalize_bbox(self.boxes[s], w, h),
+            actions=self.actions[idx].copy(),
+            rewards=ret.astype(np.float32),
+            terminated=self.terminated[last].astype(np.float32),
+            next_frames=codes_to_input(self.frames[n], self.spec),
+            next_bbox=normalize_bbox(self.boxes[n], w, h),
+            indices=idx,
+            discounts=(gamma ** k.astype(np.float64)).astype(np.float32),
         )
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
