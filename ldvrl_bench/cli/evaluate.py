@@ -1,5 +1,7 @@
 """`ldvrl-bench evaluate`: greedy evaluation of trained runs, or of a baseline, on held-out seeds; ``--suite``
-flies them through the generalisation suite's conditions (``agents/suite.py``, docs/generalisation.md)."""
+flies them through the generalisation suite's conditions (``agents/suite.py``, docs/generalisation.md);
+``--detector`` replaces the env's segmentation box with a runtime detector's (``sim.wrappers.DetectorBox``,
+docs/detectors.md "Closed loop with YOLO") and adds the detector's statistics to the result."""
 
 from __future__ import annotations
 
@@ -33,6 +35,24 @@ def evaluate(
     split: str = typer.Option("test", help="With --suite: the seed set, test (report) or validation (select)."),
     n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    detector: str | None = typer.Option(None, help="Fly a runtime detector's box instead of the env's segmentation "
+                                        "box: seg, yolov4-tiny or yolov4 (the shipped trained model when there is "
+                                        "one). Outcomes stay judged on the true target.", rich_help_panel="Detector"),
+    detector_input: str | None = typer.Option(None, help="Frames the YOLO reads: rgb or depth [default: the "
+                                              "policy's].", rich_help_panel="Detector"),
+    detector_backend: str | None = typer.Option(None, help="YOLO backend: ort or opencv [default: ort].",
+                                                rich_help_panel="Detector"),
+    detector_onnx: Path | None = typer.Option(None, help="YOLO ONNX model to run (backend ort).",
+                                              rich_help_panel="Detector"),
+    detector_cfg: Path | None = typer.Option(None, help="Darknet cfg of --detector-weights (backend opencv).",
+                                             rich_help_panel="Detector"),
+    detector_weights: Path | None = typer.Option(None, help="Darknet .weights to run (backend opencv).",
+                                                 rich_help_panel="Detector"),
+    detector_seed: int | None = typer.Option(None, min=0, help="Run the seeded UNTRAINED YOLO of this seed even "
+                                             "when a trained one is shipped (timing only).",
+                                             rich_help_panel="Detector"),
+    detector_threads: int = typer.Option(1, min=1, help="Detector threads (ORT intra-op / OpenCV).",
+                                         rich_help_panel="Detector"),
 ) -> None:
     """Success rate, mean length and return, collisions, target losses, each with a 95% bootstrap CI."""
     from ldvrl_bench.agents.evaluation import METRICS
@@ -41,7 +61,11 @@ def evaluate(
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     overrides = parse_assignments(env_set, "--env-set")
+    det_options = _detector_options(detector, detector_input, detector_backend, detector_onnx, detector_cfg,
+                                    detector_weights, detector_seed, detector_threads)
     if suite is not None:
+        if detector is not None:
+            raise ValueError("--detector does not apply with --suite: a suite condition names its own wrappers")
         _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json)
         return
     if split != "test":
@@ -52,10 +76,19 @@ def evaluate(
     if total > ANNOUNCE_EPISODES:
         typer.echo(f"evaluate: running {total:,} episodes ({episodes} per source and seed, {len(seed_list)} "
                    f"seed(s)); Ctrl-C to stop", err=True)
+    collected: list[Any] = []
+    wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()
+    if detector is not None:
+        wrappers = (("detector_box", {"detector": detector, "on_episode": collected.append, **det_options}),)
     res = run_eval([str(r) for r in run], policy, episodes=episodes, seeds=seed_list, env=env,
-                   n_boot=n_boot, progress=progress and not as_json, env_overrides=overrides)
+                   n_boot=n_boot, progress=progress and not as_json, env_overrides=overrides, wrappers=wrappers)
     config: dict[str, Any] = {"runs": [str(r) for r in run], "policy": policy, "episodes": episodes, "seeds": seed_list,
               "env": env, "n_boot": n_boot, "env_overrides": overrides}
+    if detector is not None:
+        config["detector"] = {"name": detector, **{k: v for k, v in det_options.items()}}
+        _attach_detector_stats(res, collected)
+        config["detector"]["model"] = res["pooled"]["detector"]["model"]
+        typer.echo(f"detector: {res['pooled']['detector']['model']}", err=True)
     record = result_record("evaluate", res, config=config, seed=seed_list[0])
     if out is not None:
         write_json_atomic(out, record)
@@ -73,6 +106,18 @@ def evaluate(
         lo, hi = pooled[f"{m}_ci95"]
         t.add_row(m, f"{pooled[m]:.3f}", f"[{lo:.3f}, {hi:.3f}]")
     Console().print(t)
+    if detector is not None:
+        d = pooled["detector"]
+        td = Table(title=f"detector: {d['model']}")
+        td.add_column("statistic")
+        td.add_column("value", justify="right")
+        for key, label in (("miss_rate", "missed (true box, no detection)"),
+                           ("false_box_rate", "false boxes (detection, no true box)"),
+                           ("iou_mean", "IoU with the true box, mean"), ("iou_p10", "IoU, 10th percentile"),
+                           ("detect_ms_p50", "detect ms p50"), ("detect_ms_p99", "detect ms p99")):
+            v = d[key]
+            td.add_row(label, "n/a" if v is None else f"{v:.3f}")
+        Console().print(td)
     if len(res["per_source"]) > 1:
         ts = Table(title="per run")
         for col in ("source", "success_rate", "mean_length", "mean_return"):
@@ -81,6 +126,54 @@ def evaluate(
             ts.add_row(s["source"], *(f"{s['summary'][k]:.3f}" for k in ("success_rate", "mean_length",
                                                                           "mean_return")))
         Console().print(ts)
+
+
+def _detector_options(detector: str | None, input_kind: str | None, backend: str | None, onnx: Path | None,
+                      cfg: Path | None, weights: Path | None, seed: int | None, threads: int) -> dict[str, Any]:
+    """The ``DetectorBox`` options of the ``--detector-*`` flags, checked before any episode runs."""
+    given = {"--detector-input": input_kind, "--detector-backend": backend, "--detector-onnx": onnx,
+             "--detector-cfg": cfg, "--detector-weights": weights, "--detector-seed": seed}
+    if detector is None:
+        used = [k for k, v in given.items() if v is not None]
+        if used:
+            raise ValueError(f"{', '.join(used)} need(s) --detector")
+        return {}
+    from ldvrl_runtime.detectors.registry import DetectorOptions, get_detector
+
+    entry = get_detector(detector)  # an unknown name lists the registered ones
+    opts: dict[str, Any] = {"threads": threads}
+    if input_kind is not None:
+        entry.frame_kind(DetectorOptions(input_kind=input_kind))  # rgb or depth (seg reads its mask anyway)
+        opts["input_kind"] = input_kind
+    if backend is not None:
+        entry.backend(DetectorOptions(backend=backend))
+        opts["backend"] = backend
+    for key, path in (("onnx", onnx), ("cfg", cfg), ("weights", weights)):
+        if path is not None:
+            if not path.is_file():
+                raise ValueError(f"--detector-{key} {path} does not exist")
+            opts[key] = str(path)
+    if seed is not None:
+        opts["seed"] = seed
+    return opts
+
+
+def _attach_detector_stats(res: dict[str, Any], collected: list[Any]) -> None:
+    """Each episode's ``DetectorStats`` into its record, pooled ones into each source's and the pooled summary."""
+    from ldvrl_bench.sim.wrappers import pool_detector_stats
+
+    records = res["episodes"]
+    if len(collected) != len(records) or any(s.env_seed != r["env_seed"] for s, r in zip(collected, records,
+                                                                                        strict=False)):
+        raise RuntimeError(f"detector statistics of {len(collected)} episodes do not line up with the "
+                           f"{len(records)} episode records")
+    model = collected[0].detector if collected else None
+    for s, r in zip(collected, records, strict=True):
+        r["detector"] = s.summary()
+    for src in res["per_source"]:
+        mine = [s for s, r in zip(collected, records, strict=True) if r["source"] == src["source"]]
+        src["summary"]["detector"] = {"model": model, **pool_detector_stats(mine)}
+    res["pooled"]["detector"] = {"model": model, **pool_detector_stats(collected)}
 
 
 def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | None, seeds: str, split: str,

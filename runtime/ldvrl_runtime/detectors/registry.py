@@ -12,23 +12,35 @@ Usage::
     det = build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", backend="ort", threads=1))
     get_detector("yolov4-tiny").frame_kind(DetectorOptions(input_kind="rgb"))  # -> "rgb"
 
-YOLO model files: by default the shipped cfg (``paths.weights_dir()``) and the seeded weights / ONNX export
-that the toolkit generates into the cache (``ldvrl-bench weights ensure``, under ``paths.yolo_cache_dir()``);
-``DetectorOptions.onnx`` / ``cfg`` / ``weights`` name other files. The runtime never generates weights itself
-(that needs the toolkit); a missing file is a FileNotFoundError naming the command that makes it.
+YOLO model files, in order of preference (``yolo_files`` says which one a build uses, ``model_summary`` prints it):
+
+1. ``DetectorOptions.onnx`` / ``cfg`` / ``weights``: the files given ("given").
+2. With ``seed=None`` (the default) and 1 class: the shipped TRAINED model of that architecture and input kind,
+   when ``paths.weights_dir()`` holds one ("trained": a file whose sidecar or ``manifest.json`` entry says
+   ``"trained": true``; ``trained_models`` lists them). A detector that flies must see the target.
+3. Otherwise the shipped cfg and the seeded, untrained weights / ONNX export that the toolkit generates into
+   the cache (``ldvrl-bench weights ensure``, under ``paths.yolo_cache_dir()``): "seeded", seed 0 unless
+   ``seed`` says otherwise. They are for timing (Figs. 13-14): same network, same cost, boxes meaningless.
+   An explicit ``seed`` always picks these (the benchmarks pass one).
+
+The runtime never generates weights itself (that needs the toolkit); a missing file is a FileNotFoundError
+naming the command that makes it.
 """
 
 from __future__ import annotations
 
+import json
+import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from ldvrl_runtime import paths
 from ldvrl_runtime.detectors.base import Detector, InputKind
-from ldvrl_runtime.detectors.model_files import regenerate_command
+from ldvrl_runtime.detectors.model_files import DIR_MANIFEST_NAME, SIDECAR_SUFFIX, read_sidecar, regenerate_command
 from ldvrl_runtime.detectors.segmask import SegMaskDetector
-from ldvrl_runtime.frames import INPUT_KINDS
+from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, INPUT_KINDS
 
 #: YOLO backends: ONNX Runtime on the exported graph (the faster one here), OpenCV DNN on the darknet files.
 YOLO_BACKENDS = ("ort", "opencv")
@@ -70,7 +82,9 @@ class DetectorOptions:
         size: network input (width, height), a multiple of 32 (YOLO).
         threads: intra-op threads (ORT) / ``cv2.setNumThreads`` (OpenCV).
         classes: 1 or 80: which shipped cfg (YOLO, when ``cfg`` is None).
-        seed: seed of the generated (untrained) weights (YOLO, when ``weights`` / ``onnx`` is None).
+        seed: None (default): the shipped trained model when there is one (1 class), else the seeded weights
+            of seed 0; a number: the generated (untrained) weights of that seed, trained ones or not (timing).
+            Only when ``weights`` / ``onnx`` is None (YOLO).
         conf_threshold: minimum objectness x class probability (YOLO).
         target_id: the target's id in a segmentation mask (seg).
         onnx: an ONNX model instead of the generated export (YOLO, ``backend="ort"``).
@@ -79,6 +93,7 @@ class DetectorOptions:
         graph_optimization_level: ORT graph optimisation level.
         allow_spinning: ORT worker threads spin while idle.
         winograd: OpenCV DNN Winograd convolutions.
+        max_depth_m: the depth range a depth network's input is normalised over (the camera's clip range).
     """
 
     input_kind: str = "depth"
@@ -86,7 +101,7 @@ class DetectorOptions:
     size: tuple[int, int] = (128, 96)
     threads: int = 1
     classes: int = 1
-    seed: int = 0
+    seed: int | None = None
     conf_threshold: float = 0.25
     target_id: int | None = None
     onnx: str | None = None
@@ -95,6 +110,7 @@ class DetectorOptions:
     graph_optimization_level: str = "all"
     allow_spinning: bool = False
     winograd: bool = True
+    max_depth_m: float = DEFAULT_MAX_DEPTH_M
 
 
 @dataclass(frozen=True)
@@ -198,33 +214,205 @@ def _build_seg(options: DetectorOptions) -> Detector:
     return SegMaskDetector(target_id=int(options.target_id))
 
 
+#: The YOLO architectures the registry builds (a trained file's name starts with one of them).
+YOLO_ARCHS = ("yolov4-tiny", "yolov4")
+#: Where a YOLO detector's files come from (module docstring).
+MODEL_SOURCES = ("given", "trained", "seeded")
+_MODEL_SUFFIXES = {".onnx": "ort", ".weights": "opencv"}
+
+
+@dataclass(frozen=True)
+class TrainedModel:
+    """One shipped trained YOLO file (an ``.onnx`` for ORT, or a darknet ``.weights`` with its cfg for OpenCV).
+
+    Attributes:
+        arch: ``YOLO_ARCHS`` member (the record's ``arch``, else the file name's prefix).
+        input_kind: ``"rgb"`` or ``"depth"`` (the record's ``input_kind`` / ``input``, else a name token).
+        backend: ``"ort"`` (.onnx) or ``"opencv"`` (.weights).
+        path: the model file.
+        cfg: the darknet cfg of a ``.weights`` (None for ONNX: the cfg is in its metadata).
+        record: the sidecar and ``manifest.json`` entry merged (sha256, dataset, test mAP...).
+    """
+
+    arch: str
+    input_kind: str
+    backend: str
+    path: Path
+    cfg: Path | None = None
+    record: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
+def _arch_of(name: str, record: dict[str, Any]) -> str | None:
+    arch = record.get("arch")
+    if isinstance(arch, str):
+        return arch if arch in YOLO_ARCHS else None
+    matches = [a for a in YOLO_ARCHS if name.startswith(a + "-")]
+    return max(matches, key=len) if matches else None  # yolov4-tiny-... is not a yolov4-...
+
+
+def _input_kind_of(stem: str, record: dict[str, Any]) -> str | None:
+    kind = record.get("input_kind", record.get("input"))
+    if isinstance(kind, str):
+        return kind if kind in INPUT_KINDS else None
+    tokens = set(re.split(r"[-._]", stem)) & set(INPUT_KINDS)
+    return tokens.pop() if len(tokens) == 1 else None
+
+
+def _cfg_of(path: Path, record: dict[str, Any]) -> Path | None:
+    """The cfg of a trained ``.weights``: its record's ``cfg`` (or that name in its folder), else ``<stem>.cfg``."""
+    named = record.get("cfg")
+    candidates = [Path(named), path.parent / Path(named).name] if isinstance(named, str) else []
+    candidates.append(path.with_suffix(".cfg"))
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def trained_models(folder: str | Path | None = None) -> list[TrainedModel]:
+    """The trained YOLO files shipped in ``folder`` (default ``paths.weights_dir()``), sorted by file name.
+
+    A file counts when its sidecar (``<file>.manifest.json``) or its entry in the folder's ``manifest.json``
+    says ``"trained": true``; files whose architecture or input kind cannot be told are left out. The files'
+    sha256 are checked when a detector loads them, not here.
+
+    Raises:
+        ValueError: the folder's ``manifest.json`` or a sidecar is not valid JSON.
+    """
+    d = Path(folder) if folder is not None else paths.weights_dir()
+    if not d.is_dir():
+        return []
+    entries: dict[str, Any] = {}
+    dm = d / DIR_MANIFEST_NAME
+    if dm.is_file():
+        try:
+            entries = json.loads(dm.read_text(encoding="utf-8")).get("files", {})
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as exc:
+            raise ValueError(f"{dm}: manifest is not a valid JSON object with 'files' ({exc})") from None
+    found = []
+    for p in sorted(d.iterdir()):
+        backend = _MODEL_SUFFIXES.get(p.suffix)
+        if backend is None or p.name.endswith(SIDECAR_SUFFIX) or not p.is_file():
+            continue
+        entry = entries.get(p.name)
+        record = {**(entry if isinstance(entry, dict) else {}), **(read_sidecar(p) or {})}
+        if record.get("trained") is not True:
+            continue
+        arch, kind = _arch_of(p.name, record), _input_kind_of(p.stem, record)
+        if arch is None or kind is None:
+            continue
+        cfg = _cfg_of(p, record) if backend == "opencv" else None
+        if backend == "opencv" and cfg is None:
+            continue  # a .weights without its cfg cannot be loaded
+        found.append(TrainedModel(arch, kind, backend, p, cfg, record))
+    return found
+
+
+def find_trained(arch: str, input_kind: str, backend: str, folder: str | Path | None = None) -> TrainedModel | None:
+    """The shipped trained model for (arch, input kind, backend): the first by file name, or None."""
+    return next((m for m in trained_models(folder)
+                 if (m.arch, m.input_kind, m.backend) == (arch, input_kind, backend)), None)
+
+
+@dataclass(frozen=True)
+class YoloFiles:
+    """The files a YOLO build uses and where they come from.
+
+    Attributes:
+        source: ``"given"``, ``"trained"`` or ``"seeded"`` (``MODEL_SOURCES``).
+        backend: ``"ort"`` or ``"opencv"``.
+        cfg: the darknet cfg (OpenCV; for ORT the cfg the ONNX export was made from, when known).
+        weights: the darknet weights (OpenCV).
+        onnx: the ONNX model (ORT).
+        seed: the weights seed of seeded files (None otherwise).
+    """
+
+    source: str
+    backend: str
+    cfg: Path | None
+    weights: Path | None
+    onnx: Path | None
+    seed: int | None = None
+
+    @property
+    def model_path(self) -> Path | None:
+        """The file the backend loads (the ONNX for ORT, the weights for OpenCV)."""
+        return self.onnx if self.backend == "ort" else self.weights
+
+    def label(self) -> str:
+        """One line for summaries: ``trained weights/x.onnx``, ``seeded untrained (seed 0)``, ``given x.onnx``."""
+        if self.source == "seeded":
+            return f"seeded untrained (seed {self.seed}: boxes meaningless, for timing)"
+        p = self.model_path
+        shown = p if p is None or self.source == "given" else Path(p.parent.name) / p.name
+        return f"{self.source} {shown}"
+
+
+def yolo_files(arch: str, options: DetectorOptions) -> YoloFiles:
+    """Which files ``build_detector(arch, options)`` loads (module docstring's order); no file is opened.
+
+    Raises:
+        ValueError: a class count without a shipped cfg, or a bad input kind.
+    """
+    backend = options.backend or YOLO_BACKENDS[0]
+    if options.cfg is None and options.classes not in SHIPPED_CLASSES:
+        raise ValueError(f"classes must be one of {SHIPPED_CLASSES} (the shipped cfgs), got {options.classes!r}")
+    given = options.onnx if backend == "ort" else options.weights
+    cfg = Path(options.cfg) if options.cfg is not None else (
+        paths.weights_dir() / shipped_cfg_name(arch, options.classes, options.input_kind))
+    if given is not None:
+        return YoloFiles("given", backend, cfg, None if backend == "ort" else Path(given),
+                         Path(given) if backend == "ort" else None)
+    if options.seed is None and options.cfg is None and options.classes == 1:
+        trained = find_trained(arch, options.input_kind, backend)
+        if trained is not None:
+            return YoloFiles("trained", backend, trained.cfg, trained.path if backend == "opencv" else None,
+                             trained.path if backend == "ort" else None)
+    seed = 0 if options.seed is None else int(options.seed)
+    weights, onnx = generated_model_paths(cfg, seed)
+    return YoloFiles("seeded", backend, cfg, weights, onnx, seed)
+
+
+def model_summary(name: str, options: DetectorOptions | None = None) -> str:
+    """One line naming the detector and, for a YOLO, which files it runs (what the CLIs print and record)."""
+    entry = get_detector(name)
+    opts = options or DetectorOptions()
+    kind = entry.frame_kind(opts)
+    if name not in YOLO_ARCHS:
+        return f"{name} ({kind})"
+    return f"{name} ({kind}, {entry.backend(opts)}): {yolo_files(name, opts).label()}"
+
+
 def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
     def build(options: DetectorOptions) -> Detector:
-        if options.cfg is None and options.classes not in SHIPPED_CLASSES:
-            raise ValueError(f"classes must be one of {SHIPPED_CLASSES} (the shipped cfgs), got {options.classes!r}")
-        cfg = Path(options.cfg) if options.cfg is not None else (
-            paths.weights_dir() / shipped_cfg_name(arch, options.classes, options.input_kind))
-        weights, onnx = generated_model_paths(cfg, options.seed)
+        files = yolo_files(arch, options)
+        seed = 0 if files.seed is None else files.seed
         ensure = (f"ldvrl-bench weights ensure --arch {arch} --classes {options.classes} --input "
-                  f"{options.input_kind} --seed {options.seed}")
-        if options.backend == "opencv":
+                  f"{options.input_kind} --seed {seed}")
+        if files.backend == "opencv":
             from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
 
-            wpath = Path(options.weights) if options.weights is not None else weights
-            if options.weights is None and not wpath.is_file():
-                make = ensure if options.cfg is None else regenerate_command("weights", cfg=cfg, path=wpath)
-                raise FileNotFoundError(f"generated {arch} weights not found: {wpath}; create them with `{make}`")
-            return DarknetYoloDetector(cfg, wpath, size=options.size, threads=options.threads,
-                                       winograd=options.winograd, conf_threshold=options.conf_threshold)
-        from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
+            assert files.weights is not None and files.cfg is not None
+            if files.source == "seeded" and not files.weights.is_file():
+                make = ensure if options.cfg is None else regenerate_command("weights", cfg=files.cfg,
+                                                                             path=files.weights)
+                raise FileNotFoundError(f"generated {arch} weights not found: {files.weights}; create them with "
+                                        f"`{make}`")
+            det: Detector = DarknetYoloDetector(files.cfg, files.weights, size=options.size, threads=options.threads,
+                                                winograd=options.winograd, conf_threshold=options.conf_threshold,
+                                                max_depth_m=options.max_depth_m)
+        else:
+            from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 
-        opath = Path(options.onnx) if options.onnx is not None else onnx
-        if options.onnx is None and not opath.is_file():
-            make = ensure if options.cfg is None else regenerate_command("onnx", path=opath)
-            raise FileNotFoundError(f"generated {arch} ONNX model not found: {opath}; create it with `{make}`")
-        return OnnxYoloDetector(opath, size=options.size, intra_op_threads=options.threads,
-                                graph_optimization_level=options.graph_optimization_level,
-                                allow_spinning=options.allow_spinning, conf_threshold=options.conf_threshold)
+            assert files.onnx is not None
+            if files.source == "seeded" and not files.onnx.is_file():
+                make = ensure if options.cfg is None else regenerate_command("onnx", path=files.onnx)
+                raise FileNotFoundError(f"generated {arch} ONNX model not found: {files.onnx}; create it with "
+                                        f"`{make}`")
+            det = OnnxYoloDetector(files.onnx, size=options.size, intra_op_threads=options.threads,
+                                   graph_optimization_level=options.graph_optimization_level,
+                                   allow_spinning=options.allow_spinning, conf_threshold=options.conf_threshold,
+                                   max_depth_m=options.max_depth_m)
+        if det.input_kind.value != options.input_kind:
+            raise ValueError(f"{files.model_path} reads {det.input_kind.value} frames, not {options.input_kind!r}")
+        return det
 
     return build
 
@@ -232,6 +420,8 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
 register(DetectorEntry("seg", (InputKind.SEGMENTATION.value,), ("numpy",), _build_seg,
                        "box of the target's pixels in the segmentation mask (the paper's proposed detector)"))
 register(DetectorEntry("yolov4-tiny", INPUT_KINDS, YOLO_BACKENDS, _yolo_builder("yolov4-tiny"),
-                       "YOLOv4-tiny on depth or RGB frames (seeded, untrained weights unless given)"))
+                       "YOLOv4-tiny on depth or RGB frames (the shipped trained model when there is one, "
+                       "else seeded untrained weights)"))
 register(DetectorEntry("yolov4", INPUT_KINDS, YOLO_BACKENDS, _yolo_builder("yolov4"),
-                       "YOLOv4 on depth or RGB frames (seeded, untrained weights unless given)"))
+                       "YOLOv4 on depth or RGB frames (the shipped trained model when there is one, "
+                       "else seeded untrained weights)"))
