@@ -22,8 +22,13 @@ Frame-fault policy (:class:`FaultPolicy`; every case is counted in ``Tracker.fau
   longer gap makes the stack stale, so the buffer restarts from the new frame (``stale_reset``).
 * **No good frame for ``hover_after_periods`` periods** (or none yet) when a decision is due: the
   command is Hover (``no_frame_hover``), never a guess from old frames.
-* Detector failure on its input (wrong kind of image): no box, "target not visible"
-  (``detector_error``); non-finite Q-values: Hover (``nonfinite_q``).
+* Detector failure on its input (wrong kind of image, ValueError): no box, "target not visible"
+  (``detector_error``); the detector itself raising anything else (a broken model): Hover, counted as
+  ``detector_error`` too; non-finite Q-values: Hover (``nonfinite_q``); the policy raising: Hover
+  (``policy_error``). Never a stale command.
+* **Target lost** (``lost_hover_after`` = N, off by default): from the N-th consecutive decision
+  without a box, Hover (``target_lost_hover``), the env's ``lost`` rule; decisions resume when the box
+  comes back. ``ldvrl-run --sink mavlink`` turns it on with N = 1 (the env's ``lost_after_steps``).
 
 The tracker never raises on a frame: it repeats, rejects or hovers, as above.
 """
@@ -46,7 +51,8 @@ from ldvrl_runtime.timing import StageTimer
 
 #: Fault counters of :attr:`Tracker.faults`, in the order of the module docstring.
 FAULTS = ("nonfinite_repaired", "nonfinite_rejected", "bad_shape", "bad_dtype", "missing_channel", "out_of_order",
-          "dropped_filled", "stale_reset", "no_frame_hover", "detector_error", "nonfinite_q")
+          "dropped_filled", "stale_reset", "no_frame_hover", "detector_error", "nonfinite_q", "policy_error",
+          "target_lost_hover")
 STAGES = ("detect", "preprocess", "infer", "total")
 
 
@@ -60,12 +66,15 @@ class FaultPolicy:
             were dropped in between.
         max_fill_frames: at most this many dropped frames are filled by repetition; more resets the stack.
         hover_after_periods: no good frame for this many periods when a decision is due -> Hover.
+        lost_hover_after: Hover from the N-th consecutive decision without a box (None: off, so that
+            the tracker flies exactly as ``evaluate``; the env ends such an episode as "lost" anyway).
     """
 
     max_invalid_fraction: float = 0.25
     gap_tolerance: float = 1.5
     max_fill_frames: int = 2
     hover_after_periods: float = 5.0
+    lost_hover_after: int | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_invalid_fraction < 1.0:
@@ -77,6 +86,9 @@ class FaultPolicy:
             raise ValueError(f"FaultPolicy.max_fill_frames must be an integer >= 0, got {self.max_fill_frames!r}")
         if not self.hover_after_periods > 0:
             raise ValueError(f"FaultPolicy.hover_after_periods must be > 0, got {self.hover_after_periods!r}")
+        n = self.lost_hover_after
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            raise ValueError(f"FaultPolicy.lost_hover_after must be an integer >= 1 or None, got {n!r}")
 
 
 @dataclass(frozen=True)
@@ -88,7 +100,8 @@ class Decision:
         command: its velocity command.
         q_values: the policy's Q-values (None when no policy ran).
         box: the pixel box the decision used (``NO_BOX`` when not visible).
-        reason: "policy", or why it hovered ("no_frame_hover", "nonfinite_q").
+        reason: "policy", or why it hovered ("no_frame_hover", "nonfinite_q", "policy_error",
+            "detector_error", "target_lost_hover").
         timestamp_s: the time the decision refers to.
     """
 
@@ -140,6 +153,7 @@ class Tracker:
         self._detector_input: np.ndarray | None = None
         self._last_seen_s: float | None = None  # newest timestamp of a frame in its slot (good or rejected)
         self._last_good_s: float | None = None  # newest timestamp of an accepted frame
+        self._unseen = 0  # consecutive decisions without a box (the lost rule)
 
     # -- frames ---------------------------------------------------------------------------------------
     def push(self, frame: Frame) -> bool:
@@ -222,11 +236,22 @@ class Tracker:
         timer = self.timer
         with timer.stage("detect"):
             box = self._detect()
+        if box is None:  # the detector itself failed
+            return self._hover("detector_error", now)
+        self._unseen = self._unseen + 1 if bool(np.all(box < 0)) else 0  # frames.box_to_input's missing rule
+        lost_after = self.fault_policy.lost_hover_after
+        if lost_after is not None and self._unseen >= lost_after:
+            self.faults["target_lost_hover"] += 1
+            return self._hover("target_lost_hover", now, box=box)
         with timer.stage("preprocess"):
             frames, bbox = obs_to_arrays({OBS_FRAMES_KEY[self._kind]: self.buffer.stack(), "bounding_box": box},
                                          self.spec)
-        with timer.stage("infer"):
-            q = np.asarray(self.policy.q_values(frames, bbox), dtype=np.float32)
+        try:
+            with timer.stage("infer"):
+                q = np.asarray(self.policy.q_values(frames, bbox), dtype=np.float32)
+        except Exception:  # a failsafe: whatever broke in the model, the command is Hover, not a guess
+            self.faults["policy_error"] += 1
+            return self._hover("policy_error", now, box=box)
         if not np.all(np.isfinite(q)):
             self.faults["nonfinite_q"] += 1
             return self._hover("nonfinite_q", now, q, box)
@@ -241,7 +266,8 @@ class Tracker:
         self.push(frame)
         return self.decide(frame.timestamp_s) if frame.decide else None
 
-    def _detect(self) -> np.ndarray:
+    def _detect(self) -> np.ndarray | None:
+        """The box (``NO_BOX`` when not visible or the input was refused); None when the detector broke."""
         if self.detector is None:
             raise ValueError("the tracker has no detector: give one, or reset(detector=...) at the episode start")
         if self._detector_input is None:
@@ -251,6 +277,9 @@ class Tracker:
         except ValueError:
             self.faults["detector_error"] += 1
             return NO_BOX.copy()
+        except Exception:  # the detector itself failed (not its input): the decision hovers
+            self.faults["detector_error"] += 1
+            return None
 
     def _hover(self, reason: str, now: float | None, q: np.ndarray | None = None,
                box: np.ndarray | None = None) -> Decision:

@@ -89,23 +89,35 @@ class JsonLinesSink(Sink):
         return {**super().describe(), "path": str(self.path)}
 
 
-#: Sink names of ``ldvrl-run --sink``.
-SINKS = ("print", "jsonl", "null")
+#: Sink names of ``ldvrl-run --sink`` (``mavlink``: :mod:`ldvrl_runtime.io.mavlink`, needs pymavlink).
+SINKS = ("print", "jsonl", "null", "mavlink")
 
 
-def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: IO[str] | None = None) -> Sink:
+def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: IO[str] | None = None,
+              mavlink: Any = None, speeds: Any = None) -> Sink:
     """A sink by name.
 
     Args:
-        name: "print", "jsonl" or "null".
+        name: "print", "jsonl", "null" or "mavlink".
         out: the file of the jsonl sink (required for it, refused for the others).
         stream: the print sink's stream.
+        mavlink: the mavlink sink's :class:`~ldvrl_runtime.io.mavlink_wire.MavlinkOptions` (required for it).
+        speeds: the policy's :class:`~ldvrl_runtime.actions.ActionSpeeds` (the mavlink sink sends only
+            their commands).
 
     Raises:
-        ValueError: unknown name, or ``out`` missing/superfluous.
+        ValueError: unknown name, or ``out`` / ``mavlink`` missing or superfluous.
     """
     if name not in SINKS:
         raise ValueError(f"unknown sink {name!r}: choose one of {', '.join(SINKS)}")
+    if name == "mavlink":
+        if mavlink is None or speeds is None:
+            raise ValueError("the mavlink sink needs its options and the policy's speeds")
+        if out is not None:
+            raise ValueError("--sink-out is only for the jsonl sink, not 'mavlink'")
+        from ldvrl_runtime.io.mavlink import MavlinkSink
+
+        return MavlinkSink(mavlink, speeds)
     if name == "jsonl":
         if out is None:
             raise ValueError("the jsonl sink needs a file: add --sink-out commands.jsonl")
