@@ -69,6 +69,14 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-run": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
 }
 
+# Option groups whose values their own code checks (beyond each command's case above): one case per group.
+OPTION_GROUP_CASES: list[tuple[str, list[str], str]] = [
+    ("ldvrl-bench evaluate", ["--policy", "servo", "--detector", "yolov4-tiny", "--detector-input", "thermal"],
+     "thermal"),
+    ("ldvrl-run", ["--model", "weights/dqn.onnx", "--detector", "yolov4-tiny", "--detector-input", "thermal"],
+     "thermal"),
+]
+
 APPS: dict[str, typer.Typer] = {"ldvrl-bench": bench_app, "ldvrl-run": run_app}
 ALL_COMMANDS = [c for prog, app in APPS.items() for c in commands(prog, app)]
 
@@ -104,6 +112,16 @@ def test_a_bad_value_is_one_error_line_and_exit_2(command: str, tmp_path: Path,
     written = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
     assert written == [EXISTING], f"{where}: a refused command wrote files: {written}"
     assert (tmp_path / EXISTING).read_text() == "mine", where
+
+
+@pytest.mark.parametrize(("command", "args", "named"), OPTION_GROUP_CASES)
+def test_a_bad_value_of_an_option_group_is_one_error_line(command: str, args: list[str], named: str,
+                                                          tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, output, _ = _invoke(command, args)
+    lines = [line for line in output.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], output
+    assert "Traceback" not in output and list(tmp_path.iterdir()) == [], output
 
 
 def test_help_of_every_command_exits_0():
