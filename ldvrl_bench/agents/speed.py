@@ -1,7 +1,8 @@
 """Where a training step's time goes: env step vs action selection vs replay sampling vs gradient update.
 
 Run ``python -m ldvrl_bench.agents.speed [--json FILE] [--compile] [--ddpg]`` (a few minutes);
-``--checkpoint`` measures only what a checkpoint costs (:func:`bench_checkpoint`). Every
+``--checkpoint`` measures only what a checkpoint costs (:func:`bench_checkpoint`); ``--options`` only what
+issue 10's DQN options cost (:func:`time_dqn_options`: sample + update of the tuned preset with each). Every
 figure comes from :func:`ldvrl_runtime.timing.time_callable` (warm-up discarded, per-call samples),
 measuring the real agent's ``update`` on a full replay of random transitions with the paper's network.
 The update variants measured:
@@ -42,11 +43,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def random_replay(spec: FrameSpec, n: int, seed: int, action_shape: tuple[int, ...] = (),
-                  episode_len: int = 50, capacity: int | None = None) -> ReplayBuffer:
-    """A replay (of ``capacity``, default ``n``) holding ``n`` transitions of random depth frames and boxes
-    (episodes of ``episode_len``)."""
+                  episode_len: int = 50, capacity: int | None = None, n_step: int = 1,
+                  gamma: float | None = None) -> ReplayBuffer:
+    """A replay (of ``capacity``, default ``n``; ``n_step`` returns) holding ``n`` transitions of random depth
+    frames and boxes (episodes of ``episode_len``)."""
     rng = np.random.default_rng(seed)
-    rb = ReplayBuffer(capacity or n, spec, action_shape=action_shape)
+    rb = ReplayBuffer(capacity or n, spec, action_shape=action_shape, n_step=n_step, gamma=gamma)
     base = rng.uniform(0.0, spec.max_depth_m, size=(64, spec.n_frames, spec.height, spec.width)).astype(np.float32)
 
     def obs(i: int) -> dict[str, np.ndarray]:
@@ -150,6 +152,55 @@ def run(compile_nets: bool = False, ddpg: bool = False, min_time_s: float = 3.0,
         print(f"env step (threads={t}) p50 {e['env_step_p50_ms']:.1f} ms, greedy act p50 {e['act_p50_ms']:.2f} ms")
     return {"updates": updates, "env": {str(k): v for k, v in env.items()},
             "replay_bytes": replay.nbytes}
+
+
+#: ``--options``: the tuned preset alone and with each of issue 10's DQN options (DQNConfig fields).
+DQN_OPTIONS: dict[str, dict[str, Any]] = {
+    "tuned": {}, "tuned+n_step=3": {"n_step": 3}, "tuned+dueling": {"dueling": True},
+    "tuned+n_step=3+dueling": {"n_step": 3, "dueling": True},
+}
+
+
+def time_dqn_options(threads: int = 1, calls: int = 120, seed: int = 0) -> dict[str, Any]:
+    """ms per training step's learning work (replay sample of 64 + ``update``) of the tuned DQN with each of
+    ``DQN_OPTIONS``, on a full replay of random full-size depth transitions (one replay per ``n_step``).
+
+    The variants take turns call by call (``calls`` timed calls each, after 3 untimed), so a change in the
+    machine's load hits all of them alike; the figures that count are their ratios to the tuned preset.
+    """
+    torch.set_num_threads(threads)
+    spec = FrameSpec()
+    gamma = DQNConfig.tuned().gamma
+    replays = {n: random_replay(spec, 10_000, seed=0, n_step=n, gamma=gamma)
+               for n in sorted({int(o.get("n_step", 1)) for o in DQN_OPTIONS.values()})}
+    rng = np.random.default_rng(seed)
+    agents: dict[str, tuple[DQNAgent, ReplayBuffer]] = {}
+    for name, opts in DQN_OPTIONS.items():
+        torch.manual_seed(seed)
+        agents[name] = (DQNAgent(DQNConfig.tuned(**opts), spec), replays[int(opts.get("n_step", 1))])
+    learn: dict[str, list[float]] = {n: [] for n in DQN_OPTIONS}
+    sample: dict[str, list[float]] = {n: [] for n in DQN_OPTIONS}
+    for i in range(calls + 3):
+        for name, (agent, replay) in agents.items():
+            t0 = time.perf_counter()
+            batch = replay.sample(64, rng)
+            t1 = time.perf_counter()
+            agent.update(batch)
+            t2 = time.perf_counter()
+            if i >= 3:
+                sample[name].append(1e3 * (t1 - t0))
+                learn[name].append(1e3 * (t2 - t0))
+    rows = []
+    base = float(np.median(learn["tuned"]))
+    for name in DQN_OPTIONS:
+        p50 = float(np.median(learn[name]))
+        rows.append({"variant": name, **DQN_OPTIONS[name], "threads": threads, "calls": calls,
+                     "sample_plus_update_p50_ms": p50, "sample_p50_ms": float(np.median(sample[name])),
+                     "update_p50_ms": float(np.median(np.subtract(learn[name], sample[name]))),
+                     "ratio_to_tuned": p50 / base})
+        print(f"{name:24s} threads={threads}  sample+update p50 {p50:6.1f} ms  (x{p50 / base:.3f})  "
+              f"sample {rows[-1]['sample_p50_ms']:5.2f} ms  update {rows[-1]['update_p50_ms']:6.1f} ms", flush=True)
+    return {"dqn_options": rows}
 
 
 def bench_replay(capacity: int = 10_000, input_kind: str = "depth", episode_len: int = 50, seed: int = 0,
@@ -273,9 +324,14 @@ def main() -> None:
     ap.add_argument("--ddpg", action="store_true", help="also time the DDPG update")
     ap.add_argument("--min-time", type=float, default=3.0, help="seconds of timed updates per variant")
     ap.add_argument("--checkpoint", action="store_true", help="only measure checkpoint size, time and resume RSS")
+    ap.add_argument("--options", action="store_true", help="only time the tuned DQN with each of issue 10's options")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for --options")
+    ap.add_argument("--calls", type=int, default=120, help="timed calls per variant for --options")
     args = ap.parse_args()
     if args.checkpoint:
         res = bench_checkpoint()
+    elif args.options:
+        res = time_dqn_options(threads=args.threads, calls=args.calls)
     else:
         res = run(compile_nets=args.compile, ddpg=args.ddpg, min_time_s=args.min_time)
     if args.json:

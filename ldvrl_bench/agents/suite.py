@@ -124,7 +124,8 @@ def _slug(text: str) -> str:
 def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence[str] = (),
               episodes: int | None = None, split: str = "test", env: str = "uav",
               env_overrides: dict[str, Any] | None = None, n_boot: int = 10_000,
-              out_dir: Path | None = None, log: Any = None) -> dict[str, Any]:
+              out_dir: Path | None = None, log: Any = None,
+              conditions: Sequence[str] | None = None) -> dict[str, Any]:
     """Fly every policy (runs and baselines) in every condition of ``suite``.
 
     Args:
@@ -139,6 +140,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         out_dir: where finished cells are kept (``cells/*.json``, written atomically): a rerun with the
             same ``out_dir`` and configuration skips them, so an interrupted suite loses nothing.
         log: a text stream for one progress line per cell (default stderr; None-like False for none).
+        conditions: fly only these conditions (names in ``CONDITIONS``, in this order) instead of the
+            suite's own, e.g. the ablation's few validation conditions (``agents/ablation.py``).
 
     Returns:
         {"suite", "split", "episodes", "conditions": [...], "policies": [...], "cells": [{"policy",
@@ -147,7 +150,12 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     from ldvrl_bench.agents.evaluation import evaluate
     from ldvrl_runtime.fileio import write_json_atomic
 
-    conditions, default_episodes = suite_conditions(suite)
+    suite_conds, default_episodes = suite_conditions(suite)
+    if conditions is not None:
+        unknown = [c for c in conditions if c not in CONDITIONS]
+        if unknown or not conditions:
+            raise ValueError(f"unknown condition(s) {unknown or list(conditions)}: choose from {list(CONDITIONS)}")
+        suite_conds = [CONDITIONS[c] for c in conditions]
     n_ep = int(episodes or default_episodes)
     if n_ep < 1:
         raise ValueError(f"episodes must be >= 1, got {n_ep}")
@@ -159,8 +167,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     sources: list[tuple[str, str]] = [(str(r), "run") for r in runs] + [(p, "policy") for p in policies]
     base = dict(env_overrides or {})
     cells: list[dict[str, Any]] = []
-    total = len(sources) * len(conditions)
-    for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in conditions), start=1):
+    total = len(sources) * len(suite_conds)
+    for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
         key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
                "env_overrides": base, "n_boot": n_boot}
         cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
@@ -190,7 +198,7 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
                   f"({n_ep} ep, {cell['seconds']:.0f} s)", file=stream, flush=True)
     return {"suite": suite, "split": split, "episodes": n_ep, "seeds": list(SEED_SETS[split]),
             "conditions": [{"name": c.name, "description": c.description, "env_overrides": c.env_overrides,
-                            "wrappers": [list(w) for w in c.wrappers]} for c in conditions],
+                            "wrappers": [list(w) for w in c.wrappers]} for c in suite_conds],
             "policies": [s for s, _ in sources], "env_overrides": base, "cells": cells}
 
 

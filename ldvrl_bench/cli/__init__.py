@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from ldvrl_bench.cli.ablation import ablation_app
 from ldvrl_bench.cli.bench import bench_app
 from ldvrl_bench.cli.dataset import dataset_app
 from ldvrl_bench.cli.detect import detect
@@ -22,6 +23,7 @@ app.add_typer(env_app, name="env")
 app.add_typer(bench_app, name="bench")
 app.add_typer(weights_app, name="weights")
 app.add_typer(dataset_app, name="dataset")
+app.add_typer(ablation_app, name="ablation")
 app.command("detect")(detect)
 app.command("train")(train)
 app.command("evaluate")(evaluate)

@@ -44,6 +44,9 @@ def commands(prog: str, app: typer.Typer) -> list[str]:
 # "out" does not exist yet.
 Case = tuple[list[str], str]
 BAD_VALUES: dict[str, Case] = {
+    "ldvrl-bench ablation plan": (["--seeds", "5-1"], "5-1"),
+    "ldvrl-bench ablation report": ([MISSING], MISSING),
+    "ldvrl-bench ablation run": (["--out", EXISTING], EXISTING),  # a file where the ablation's folder goes
     "ldvrl-bench bench env": (["--steps", "0"], "'0'"),
     "ldvrl-bench bench pipeline": (["--pipelines", "bogus"], "bogus"),
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
