@@ -119,9 +119,10 @@ class BagSource:
                         self.image_topics[c.topic] = str(r.deserialize(first[2], c.msgtype).encoding)
                 else:
                     self.other_topics[c.topic] = c.msgtype
-            for c, log_ns, raw in r.messages(connections=[c for c in r.connections
-                                                          if (c.topic, c.msgtype) in ((ACTION_TOPIC, ACTION_TYPE),
-                                                                                      (EPISODE_TOPIC, EPISODE_TYPE))]):
+            extras = [c for c in r.connections
+                      if (c.topic, c.msgtype) in ((ACTION_TOPIC, ACTION_TYPE), (EPISODE_TOPIC, EPISODE_TYPE))]
+            # (an empty connection list means "every message" to rosbags)
+            for c, log_ns, raw in r.messages(connections=extras) if extras else ():
                 msg = r.deserialize(raw, c.msgtype)
                 if c.topic == ACTION_TOPIC:
                     self._actions[int(log_ns)] = int(msg.data)
