@@ -15,7 +15,9 @@ Stepping:
   ``answer_timeout_s`` (2 s): the step is taken with Hover and counted, like a vehicle whose companion
   went silent. The result equals the in-process loop's on the same seeds (same actions).
 * **realtime**: the env steps every ``action_duration_s`` of wall time with the newest set-point, late or
-  not (what a real vehicle sees; a late answer is counted).
+  not (what a real vehicle sees; a late answer is counted). A step's frames are handed over spread
+  across its wall time like a camera's, the decide frame ``decision_budget_s`` (0.1 s) before the next
+  step, so a sink's frame-timeout watchdog sees a steady stream.
 
 The frame clock runs on over episodes (a vehicle's time since boot), and a set-point answers a step only
 if it arrived after the step's decide frame was handed over (the vehicle's :meth:`SimVehicle.mark`),
@@ -35,6 +37,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from ldvrl_bench.sim.config import EnvConfig
 from ldvrl_bench.sim.mavlink_vehicle import OFFBOARD, SimVehicle, VehicleConfig, vehicle_endpoint
 from ldvrl_bench.sim.source import SimEpisodes
 from ldvrl_bench.sim.uav import wrap_angle
@@ -58,7 +61,9 @@ class SimMavlinkSource(SimEpisodes):
         vehicle: the vehicle's link behaviour (``start_in_offboard`` etc.).
         stepping: "lockstep" or "realtime".
         answer_timeout_s: lock-step: wait this long for a set-point answering the frames, then Hover.
-        offboard_wait_s: at an episode's first step, wait this long for OFFBOARD (0: do not wait).
+        offboard_wait_s: before the first episode, wait this long for OFFBOARD (0: do not wait).
+        decision_budget_s: realtime: a step's frames are handed over across its wall time, the last one
+            this long before the env's next step (the time the decision has to arrive).
         log: where the one-line notices go (stderr; None: nowhere).
 
     Raises:
@@ -71,16 +76,21 @@ class SimMavlinkSource(SimEpisodes):
     def __init__(self, env_seeds: Sequence[int], spec: FrameSpec, speeds: ActionSpeeds,
                  env_kwargs: dict[str, Any] | None = None, *, vehicle_connection: str = "udpin:127.0.0.1:14540",
                  vehicle: VehicleConfig | None = None, stepping: str = "lockstep", answer_timeout_s: float = 2.0,
-                 offboard_wait_s: float = 10.0, log: Any = sys.stderr) -> None:
+                 offboard_wait_s: float = 10.0, decision_budget_s: float = 0.1, log: Any = sys.stderr) -> None:
         if stepping not in STEPPING:
             raise ValueError(f"stepping must be one of {STEPPING}, got {stepping!r}")
         if not answer_timeout_s > 0:
             raise ValueError(f"answer_timeout_s must be > 0, got {answer_timeout_s!r}")
         if not offboard_wait_s >= 0:
             raise ValueError(f"offboard_wait_s must be >= 0, got {offboard_wait_s!r}")
+        duration = EnvConfig.from_dict(dict(env_kwargs or {})).action_duration_s
+        if not 0 < decision_budget_s < duration:
+            raise ValueError(f"decision_budget_s must be in (0, action_duration_s = {duration:g}), "
+                             f"got {decision_budget_s!r}")
         super().__init__(env_seeds, spec, speeds, env_kwargs)
         self.stepping, self.answer_timeout_s, self.offboard_wait_s, self.log = \
             stepping, answer_timeout_s, offboard_wait_s, log
+        self.decision_budget_s = decision_budget_s
         try:
             self.vehicle = SimVehicle(vehicle_connection, speeds, vehicle)
         except ValueError:
@@ -108,6 +118,15 @@ class SimMavlinkSource(SimEpisodes):
 
     def _stepped(self, info: dict[str, Any]) -> None:
         self._publish(info)
+
+    def _before_frame(self, step: int, index: int) -> None:
+        if self.stepping != "realtime":
+            return
+        n, dt = self.config.n_frames, self.config.action_duration_s
+        due = self._episode_wall_s + step * dt + (index + 1) * (dt - self.decision_budget_s) / n
+        wait = due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
 
     def _before_decide(self) -> None:
         self._mark = self.vehicle.mark()

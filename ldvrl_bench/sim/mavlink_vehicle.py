@@ -19,12 +19,13 @@
   ``MAV_CMD_DO_SET_MODE`` and only once set-points have streamed at > 2 Hz (PX4 user guide, Offboard
   mode: "the vehicle must be already receiving a stream of target setpoints (>2Hz) before this mode can
   be engaged"): gaps under 0.5 s for at least 0.5 s; otherwise it answers
-  ``MAV_RESULT_TEMPORARILY_REJECTED``, as PX4's commander does for a denied mode transition. It leaves OFFBOARD for the hold mode when no
-  set-point has arrived for ``COM_OF_LOSS_T`` (1 s, PX4's default; PX4's offboard check counts the signal
-  as recent while ``now < last + COM_OF_LOSS_T``). ``MAV_CMD_NAV_LAND`` / ``MAV_CMD_NAV_RETURN_TO_LAUNCH``
-  (or DO_SET_MODE to AUTO.LAND / AUTO.RTL) are accepted and end the episode (counted). Every command is
-  answered with COMMAND_ACK: accepted (0), temporarily rejected (1), denied (2: a mode the sim does not
-  fly, or disarming in flight) or unsupported (3: any other command).
+  ``MAV_RESULT_TEMPORARILY_REJECTED``, as PX4's commander does for a denied mode transition. It leaves
+  OFFBOARD for the hold mode when no set-point has arrived for ``COM_OF_LOSS_T`` (1 s, PX4's default;
+  PX4's offboard check counts the signal as recent while ``now < last + COM_OF_LOSS_T``).
+  ``MAV_CMD_NAV_LAND`` / ``MAV_CMD_NAV_RETURN_TO_LAUNCH`` (or DO_SET_MODE to AUTO.LAND / AUTO.RTL) are
+  accepted and end the episode (counted). Every command is answered with COMMAND_ACK: accepted (0),
+  temporarily rejected (1), denied (2: a mode the sim does not fly, or disarming in flight) or
+  unsupported (3: any other command).
 
 The vehicle does not step the simulator itself: :mod:`ldvrl_bench.sim.mavlink_source` asks it for the
 set-point answering each decision (:meth:`SimVehicle.wait_answer`), maps it back to an action
@@ -129,7 +130,7 @@ class ModeRules:
     Args:
         hold_mode: the mode it starts in and falls back to ("AUTO.LOITER" or "POSCTL").
         start_in_offboard: start in OFFBOARD (demos and tests that do not exercise mode changes; the
-            offboard-loss rule still applies).
+            offboard-loss rule applies from the first set-point on).
         min_rate_hz: the stream counts as live while set-points are less than ``1 / min_rate_hz`` apart
             (PX4: > 2 Hz).
         warmup_s: how long the stream must have been live before OFFBOARD is accepted (0.5 s: one period of
@@ -166,7 +167,8 @@ class ModeRules:
 
     def update(self, now: float) -> bool:
         """Apply the offboard-loss rule at ``now``; True when it changed the mode."""
-        if self.mode == OFFBOARD and (self._last_setpoint_s is None or now - self._last_setpoint_s >= self.loss_s):
+        # a vehicle started in OFFBOARD has no stream to lose until its first set-point
+        if self.mode == OFFBOARD and self._last_setpoint_s is not None and now - self._last_setpoint_s >= self.loss_s:
             self.mode = self.hold_mode
             self.counts["offboard_lost"] += 1
             return True

@@ -72,6 +72,9 @@ class SimEpisodes:
         episode ends here with that outcome (a vehicle told to land)."""
         raise NotImplementedError
 
+    def _before_frame(self, step: int, index: int) -> None:
+        """Called before frame ``index`` (0 .. n_frames - 1) of ``step`` is handed over (pacing)."""
+
     def _before_decide(self) -> None:
         """Called just before a ``decide`` frame is handed to the consumer."""
 
@@ -100,6 +103,7 @@ class SimEpisodes:
                         frame = Frame(timestamp_s=round(origin + (step + 1) * dt - (n - 1 - j) * period, 9),
                                       depth_m=obs["depth_frames"][j], rgb=obs["rgb_frames"][j],
                                       seg=obs["seg_frames"][j], decide=j == n - 1)
+                        self._before_frame(step, j)
                         if frame.decide:
                             self._before_decide()
                             self._handed_s = time.perf_counter()
