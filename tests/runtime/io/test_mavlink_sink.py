@@ -15,17 +15,23 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fake_autopilot import ARDUPILOT, FakeAutopilot, Received
 
 from ldvrl_runtime.actions import Action, ActionSpeeds, VelocityCommand
 from ldvrl_runtime.cli_errors import CommandFailure
+from ldvrl_runtime.detectors import SegMaskDetector
+from ldvrl_runtime.frames import FrameSpec
+from ldvrl_runtime.io import EpisodeEnd, EpisodeStart, Frame
 from ldvrl_runtime.io.mavlink import LinkLost, MavlinkSink
 from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
+from ldvrl_runtime.pipeline import FaultPolicy, Tracker, serve
 
 SPEEDS = ActionSpeeds()
 FORWARD = SPEEDS.command(int(Action.MOVE_FORWARD))
 QUARTER_PI = 0.7853981633974483
+SMALL = FrameSpec(width=8, height=6, n_frames=5, max_depth_m=10.0)
 
 
 def measured(name: str, seconds: float) -> float:
@@ -145,10 +151,11 @@ def test_a_command_outside_the_action_table_leaves_as_hover_and_is_counted(ap):
 def test_no_frame_for_the_timeout_hovers_from_the_stream_thread(ap):
     with open_sink(ap, frame_timeout_s=0.3) as sink:
         sink.tick(5.0)
+        fault = time.monotonic()  # the last frame: the source stalls, no more tick()
         sink.send(FORWARD, 5.0, 6)
-        assert ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
-        fault = time.monotonic()  # the source stalls: no more tick()
-        zero = ap.wait_for(lambda r: r.t > fault and is_zero(r), timeout=2.0)
+        fwd = ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
+        assert fwd is not None
+        zero = ap.wait_for(lambda r: r.t > fwd.t and is_zero(r), timeout=2.0)
         assert zero is not None, "no zero set-point after the frames stopped"
         dt = measured("frame_timeout_hover", zero.t - fault)
         assert 0.3 - 0.02 < dt < 0.3 + 1.0, dt  # not before the timeout; about one 50 Hz period after it
@@ -169,15 +176,16 @@ def test_no_frame_for_the_timeout_hovers_from_the_stream_thread(ap):
 def test_a_longer_frame_timeout_sends_land_or_return_once_and_latches_hover(ap, action: str, mav_cmd: int):
     with open_sink(ap, frame_timeout_s=0.2, frame_timeout_action=action, frame_timeout_action_after_s=0.3) as sink:
         sink.tick(1.0)
+        fault = time.monotonic()  # the last frame
         sink.send(FORWARD, 1.0, 6)
-        assert ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
-        fault = time.monotonic()
+        fwd = ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
+        assert fwd is not None
         cmd = ap.wait_for(lambda r: r.type == "COMMAND_LONG", timeout=2.0)
         assert cmd is not None and cmd.msg.command == mav_cmd
         assert (cmd.msg.target_system, cmd.msg.target_component) == (1, 1)
         dt = measured(f"frame_timeout_{action}", cmd.t - fault)
         assert 0.5 - 0.02 < dt < 0.5 + 1.0, dt  # 0.2 s + 0.3 s
-        zero = ap.wait_for(lambda r: r.t > fault and is_zero(r))
+        zero = ap.wait_for(lambda r: r.t > fwd.t and is_zero(r))
         assert zero is not None and zero.t < cmd.t  # Hover first, then the action
         # the autopilot has taken over: frames and decisions after that still leave as Hover
         sink.tick(2.0)
@@ -317,6 +325,64 @@ def test_close_sends_one_final_zero_and_nothing_after(ap):
     assert len(ap.setpoints()) == n and sink.counts["failsafe"] == 1
     with pytest.raises(RuntimeError, match="closed"):
         sink.send(FORWARD, 2.0, 6)
+
+
+class RaisingPolicy:
+    """MoveForward, until ``fail_from`` calls have been made: then it raises (and notes when it first did)."""
+
+    n_actions = 8
+
+    def __init__(self, fail_from: int) -> None:
+        self.calls, self.fail_from, self.raised_at = 0, fail_from, None
+
+    def q_values(self, frames, bbox):
+        self.calls += 1
+        if self.calls > self.fail_from:
+            self.raised_at = self.raised_at or time.monotonic()  # the first failure
+            raise RuntimeError("the model's session failed")
+        return np.array([0, 0, 0, 0, 0, 0, 1, 0], np.float32)
+
+    def act(self, frames, bbox):
+        return int(np.argmax(self.q_values(frames, bbox)))
+
+
+def paced_source(visible: list[bool], period_s: float = 0.08):
+    """One episode of decide frames (one per ``period_s`` of wall time), the target visible or not."""
+    h, w = SMALL.height, SMALL.width
+    yield EpisodeStart(0, target_id=7, frame_period_s=0.1)
+    for k, vis in enumerate(visible):
+        seg = np.zeros((h, w), np.int32)
+        if vis:
+            seg[1:3, 2:5] = 7
+        yield Frame(0.1 * (k + 1), depth_m=np.full((h, w), 2.0, np.float32), seg=seg, decide=True)
+        time.sleep(period_s)
+    yield EpisodeEnd(0, "truncated", False, len(visible))
+
+
+def test_a_model_error_reaches_the_wire_as_hover_never_the_stale_command(ap):
+    policy = RaisingPolicy(fail_from=2)
+    tr = Tracker(SegMaskDetector(target_id=7), policy, SMALL, SPEEDS)
+    with open_sink(ap) as sink:
+        serve(paced_source([True] * 4), tr, sink)
+    # decisions at 0.1, 0.2 s fly forward; at 0.3 s the model raises: that decision leaves as Hover
+    by_ms = {r.msg.time_boot_ms: fields(r) for r in ap.setpoints() if r.msg.time_boot_ms in (100, 200, 300, 400)}
+    assert by_ms[100] == by_ms[200] == (2.0, 0, 0, 0)
+    assert by_ms[300] == by_ms[400] == (0, 0, 0, 0)
+    assert tr.faults["policy_error"] == 2
+    first = next(r for r in ap.setpoints() if r.msg.time_boot_ms == 300)
+    assert policy.raised_at is not None
+    dt = measured("policy_error_hover", first.t - policy.raised_at)
+    assert dt < 1.0, dt
+
+
+def test_a_lost_target_reaches_the_wire_as_hover_and_decisions_resume(ap):
+    tr = Tracker(SegMaskDetector(target_id=7), RaisingPolicy(fail_from=99), SMALL, SPEEDS,
+                 faults=FaultPolicy(lost_hover_after=1))
+    with open_sink(ap) as sink:
+        serve(paced_source([True, False, True]), tr, sink)
+    by_ms = {r.msg.time_boot_ms: fields(r) for r in ap.setpoints() if r.msg.time_boot_ms in (100, 200, 300)}
+    assert by_ms == {100: (2.0, 0, 0, 0), 200: (0, 0, 0, 0), 300: (2.0, 0, 0, 0)}
+    assert tr.faults["target_lost_hover"] == 1
 
 
 CHILD = Path(__file__).with_name("mavlink_child.py")
