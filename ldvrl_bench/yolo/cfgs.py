@@ -104,7 +104,8 @@ def _check(width: int, height: int, channels: int, classes: int) -> None:
 
 
 def yolov4_tiny_cfg(width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1], channels: int = 3,
-                    classes: int = 80) -> str:
+                    classes: int = 80, anchors: str = TINY_ANCHORS, masks: tuple[str, str] = ("3,4,5", "1,2,3"),
+                    title: str = "YOLOv4-tiny") -> str:
     """YOLOv4-tiny (AlexeyAB darknet ``cfg/yolov4-tiny.cfg``) as cfg text.
 
     Args:
@@ -112,6 +113,10 @@ def yolov4_tiny_cfg(width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],
         height: network input height (multiple of 32).
         channels: 3 (RGB) or 1 (depth).
         classes: number of classes.
+        anchors: the 6 anchors (``"w,h,  w,h, ..."``); the published COCO ones by default, k-means ones for
+            a trained cfg (``ldvrl_bench.yolo.anchors``).
+        masks: anchor indices of the stride-32 and the stride-16 head (published: "3,4,5" and "1,2,3").
+        title: first word of the header comment.
 
     Returns:
         The cfg text.
@@ -141,7 +146,7 @@ def yolov4_tiny_cfg(width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],
                   "ignore_thresh": ".7", "truth_thresh": 1, "random": 0, "resize": 1.5,
                   "nms_kind": "greedynms", "beta_nms": 0.6}
     b.conv(filters, 1, activation="linear", bn=False)
-    b.yolo("3,4,5", TINY_ANCHORS, classes, 6, 1.05, **yolo_extra)
+    b.yolo(masks[0], anchors, classes, 6, 1.05, **yolo_extra)
     b.route(neck)
     b.conv(128, 1)
     b.upsample(2)
@@ -149,11 +154,11 @@ def yolov4_tiny_cfg(width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],
     b.conv(256, 3)
     b.conv(filters, 1, activation="linear", bn=False)
     # "1,2,3" (not "0,1,2") is how the darknet authors published it; kept for fidelity.
-    b.yolo("1,2,3", TINY_ANCHORS, classes, 6, 1.05, **yolo_extra)
+    b.yolo(masks[1], anchors, classes, 6, 1.05, **yolo_extra)
     extra = {"momentum": 0.9, "decay": 0.0005, "angle": 0, "saturation": 1.5, "exposure": 1.5, "hue": ".1",
              "learning_rate": 0.00261, "burn_in": 1000, "max_batches": 2000200, "policy": "steps",
              "steps": "1600000,1800000", "scales": ".1,.1"}
-    return b.text(_net_header("YOLOv4-tiny", width, height, channels, classes, extra))
+    return b.text(_net_header(title, width, height, channels, classes, extra))
 
 
 def yolov4_cfg(width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1], channels: int = 3,

@@ -1,0 +1,82 @@
+"""`ldvrl-bench train-detector`, `ship-detector`, `darknet-detector`: train, ship and regenerate YOLOv4-tiny."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import typer
+
+
+def train_detector(
+    data: Path = typer.Option(..., "--data", help="Detection dataset folder (`ldvrl-bench dataset detect --out`)."),
+    out: Path = typer.Option(..., "--out", help="Run folder, e.g. runs/NAME (never overwritten without --resume)."),
+    input_kind: str = typer.Option("rgb", "--input", help="Network input: rgb or depth frames."),
+    epochs: int = typer.Option(20, min=1, help="Passes over the train split."),
+    batch: int = typer.Option(32, min=1, help="Images per optimiser step."),
+    lr: float = typer.Option(2e-3, min=0.0, help="AdamW peak learning rate (warm-up, then cosine)."),
+    seed: int = typer.Option(0, min=0, help="Seed of the initial weights, anchors, shuffles and augmentation."),
+    precision: str = typer.Option("bf16", help="bf16 (CPU bfloat16 autocast, default) or fp32."),
+    train_limit: int | None = typer.Option(None, min=1, help="Use only the first N train frames (budget)."),
+    checkpoint_every: int = typer.Option(50, min=0, help="Also checkpoint every N batches within an epoch."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Train YOLOv4-tiny (1 class, k-means anchors) on a detection dataset; export .weights + ONNX.
+
+    Writes RUN/{config.json, model.cfg, checkpoint.pt, log.csv, tb/, model.weights, model.onnx,
+    summary.json}. With --resume the run's own config.json is used (the other options are ignored).
+    """
+    from ldvrl_bench.yolo.train import DetectorTrainConfig
+    from ldvrl_bench.yolo.train import train_detector as run_training
+
+    cfg = DetectorTrainConfig(data=str(data), input_kind=input_kind, epochs=epochs, batch=batch, lr=lr, seed=seed,
+                              precision=precision, train_limit=train_limit, checkpoint_every=checkpoint_every)
+    if not resume:
+        from ldvrl_bench.yolo.data import read_manifest
+
+        read_manifest(data)  # a bad --data fails before --out is created
+    summary = run_training(cfg, out, resume=resume, progress=progress)
+    final = summary["final"] or {}
+    typer.echo(f"{out}: {summary['epochs']} epochs in {summary['train_seconds']:.0f} s; val mAP@0.5 "
+               f"{final.get('val_map50', float('nan')):.3f}; model.weights + model.onnx written")
+
+
+def ship_detector(
+    run: Path = typer.Option(..., "--run", help="A finished train-detector run folder."),
+    name: str = typer.Option(..., "--name", help="File stem in weights/, e.g. yolov4-tiny-target-rgb."),
+    weights_dir: Path | None = typer.Option(None, "--weights-dir", help="Destination (default: the checkout's "
+                                                                         "weights/)."),
+    data: Path | None = typer.Option(None, "--data", help="Dataset for the recorded test mAP (default: the run's)."),
+    split: str = typer.Option("test", help="Split the recorded mAP is measured on."),
+) -> None:
+    """Ship a trained detector: weights/NAME.onnx (fp16 storage) + NAME.cfg, with its test mAP measured on
+    the shipped file and recorded in its sidecar and weights/manifest.json."""
+    from ldvrl_bench.yolo.ship import ship_detector as ship
+    from ldvrl_bench.yolo.train import DetectorTrainConfig, evaluate_onnx
+    from ldvrl_runtime import paths
+
+    if not (run / "config.json").is_file():
+        raise ValueError(f"--run {run} is not a detector training run (no config.json)")
+    cfg = DetectorTrainConfig.from_dict(json.loads((run / "config.json").read_text(encoding="utf-8")))
+    wd = weights_dir if weights_dir is not None else paths.weights_dir()
+    files = ship(run, name, wd)
+    ds = data if data is not None else Path(cfg.data)
+    evaluation = evaluate_onnx(files["onnx"], dataclasses.replace(cfg, data=str(ds)), split)
+    ship(run, name, wd, evaluation=evaluation)
+    typer.echo(f"{files['onnx']}: {split} mAP@0.5 {evaluation['map50']:.3f}, mAP@0.5:0.95 "
+               f"{evaluation['map50_95']:.3f} ({evaluation['evaluator']})")
+
+
+def darknet_detector(
+    onnx: Path = typer.Option(..., "--onnx", help="A shipped detector ONNX file (weights/NAME.onnx)."),
+    out: Path | None = typer.Option(None, "--out", help="Destination .weights (default: <cache>/yolo/NAME.weights)."),
+) -> None:
+    """Regenerate the darknet .weights (for OpenCV DNN, with weights/NAME.cfg) from a shipped detector ONNX."""
+    from ldvrl_bench.yolo.ship import darknet_from_onnx
+
+    if out is not None and out.suffix != ".weights":
+        raise ValueError(f"--out {out} must end in .weights")
+    path = darknet_from_onnx(onnx, out)
+    typer.echo(f"{path} (cfg: {onnx.with_suffix('.cfg')})")
