@@ -68,12 +68,19 @@ def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int
         "closed_loop"
 
 
-def _detector_maker(name: str, policy: Any, threads: int) -> tuple[Any, Any]:
-    """(``EpisodeStart -> Detector``, the detector when it does not depend on the episode), via the registry."""
+def _detector_maker(name: str, policy: Any, threads: int, input_kind: str | None = None,
+                    seed: int | None = None) -> tuple[Any, Any]:
+    """(``EpisodeStart -> Detector``, the detector when it does not depend on the episode), via the registry.
+
+    A YOLO reads ``input_kind`` frames (default: the policy's); the Tracker feeds it that channel of each
+    frame, so an RGB YOLO under a depth policy sees RGB. ``seed``: the seeded untrained weights even when
+    a trained model is shipped (else the registry prefers the trained one).
+    """
     from ldvrl_runtime.detectors.registry import DetectorOptions, build_detector, get_detector
 
     entry = get_detector(name)
-    base = DetectorOptions(input_kind=policy.spec.input_kind, threads=threads)
+    base = DetectorOptions(input_kind=input_kind or policy.spec.input_kind, threads=threads, seed=seed,
+                           max_depth_m=policy.spec.max_depth_m)
     if entry.frame_kind(base) != "segmentation":
         fixed = build_detector(name, base)
         return (lambda ev: fixed), fixed
@@ -142,7 +149,13 @@ def _print_summary(s: dict[str, Any], title: str) -> None:
 @app.command(cls=OneLineErrorsCommand)
 def run(
     model: Path = typer.Option(..., "--model", help="Exported policy (.onnx), e.g. weights/dqn.onnx."),
-    detector: str = typer.Option("seg", help="Detector from the runtime registry: seg, yolov4-tiny, yolov4."),
+    detector: str = typer.Option("seg", help="Detector from the runtime registry: seg (the segmentation mask), "
+                                 "yolov4-tiny or yolov4 (the shipped trained model when there is one, else seeded "
+                                 "untrained weights; the summary says which)."),
+    detector_input: str | None = typer.Option(None, help="Frames a YOLO detector reads: rgb or depth [default: "
+                                              "the model's]."),
+    detector_seed: int | None = typer.Option(None, min=0, help="Run the seeded UNTRAINED YOLO of this seed even "
+                                             "when a trained one is shipped (timing only)."),
     source: str = typer.Option("sim", help="'sim' (the embedded simulator, closed loop) or a recording .npz."),
     episodes: int | None = typer.Option(None, min=1, help=f"Episodes (sim: default {SIM_EPISODES}; recording: all)."),
     seeds: str = typer.Option("0", help="Evaluation seeds of the sim source, e.g. 0,1,2 or 0-2 (as evaluate)."),
@@ -166,7 +179,11 @@ def run(
         raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
     model = shipped_or_given(model, "weights")
     policy = OnnxPolicy(model, intra_op_threads=threads)
-    make_detector, fixed_detector = _detector_maker(detector, policy, threads)
+    make_detector, fixed_detector = _detector_maker(detector, policy, threads, detector_input, detector_seed)
+    from ldvrl_runtime.detectors.registry import DetectorOptions, model_summary
+
+    detector_model = model_summary(detector, DetectorOptions(
+        input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
     src, outcomes_from = _open_source(source, policy, episodes, seed_list)
     snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None)
     tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds)
@@ -179,7 +196,8 @@ def run(
     summary["rss_mb"] = round(rss_bytes() / 2**20, 1)
     summary["peak_rss_mb"] = round(max(peak_rss_bytes(), rss_bytes()) / 2**20, 1)
     config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
-              "sink": sink, "threads": threads}
+              "sink": sink, "threads": threads, "detector_input": detector_input, "detector_seed": detector_seed,
+              "detector_model": detector_model}
     results = {**summary, "policy": policy.describe(), "source": src.describe(), "sink": snk.describe(),
                "fault_policy": tracker.report()["fault_policy"], "per_episode": records}
     if out is not None:
@@ -187,7 +205,7 @@ def run(
     if as_json:
         typer.echo(json.dumps({**summary, "config": config, "policy": policy.describe()}, indent=2))
         return
-    _print_summary(summary, f"ldvrl-run: {model.name} on {source} ({detector} detector)")
+    _print_summary(summary, f"ldvrl-run: {model.name} on {source} (detector {detector_model})")
 
 
 def _progress(enabled: bool, total: int | None) -> tuple[Any, Any]:
