@@ -8,6 +8,8 @@ from ldvrl_bench.cli.ablation import ablation_app
 from ldvrl_bench.cli.bench import bench_app
 from ldvrl_bench.cli.dataset import dataset_app
 from ldvrl_bench.cli.detect import detect
+from ldvrl_bench.cli.detector_eval import eval_detector
+from ldvrl_bench.cli.detector_train import darknet_detector, ship_detector, train_detector
 from ldvrl_bench.cli.env import env_app
 from ldvrl_bench.cli.evaluate import evaluate
 from ldvrl_bench.cli.export import export
@@ -25,6 +27,10 @@ app.add_typer(weights_app, name="weights")
 app.add_typer(dataset_app, name="dataset")
 app.add_typer(ablation_app, name="ablation")
 app.command("detect")(detect)
+app.command("eval-detector")(eval_detector)
+app.command("train-detector")(train_detector)
+app.command("ship-detector")(ship_detector)
+app.command("darknet-detector")(darknet_detector)
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("export")(export)

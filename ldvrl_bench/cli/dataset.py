@@ -68,3 +68,54 @@ def episodes(
     outcomes = ", ".join(f"{e['env_seed']}:{e['outcome']}" for e in res["episodes"])
     typer.echo(f"wrote {res['path']} ({res['bytes']} bytes): {res['decisions']} decisions in "
                f"{len(res['episodes'])} episode(s) [{outcomes}]")
+
+
+@dataset_app.command("detect")
+def detect(
+    n: int = typer.Option(6000, "--n", min=3, help="Frames in all (every split and source)."),
+    seed: int = typer.Option(0, min=0, help="The one seed: world seeds, poses and episode seeds come from it."),
+    out: Path = typer.Option(..., help="Dataset folder (missing or empty; never overwritten), e.g. "
+                             "<cache>/datasets/detect-v1."),
+    input_kind: str = typer.Option("both", "--input", help="Image kinds to write: rgb, depth or both."),
+    worlds: int | None = typer.Option(None, min=3, help="Worlds (obstacle layouts; split 70/15/15 by world). "
+                                      "Default: n // 100 within [3, 60]."),
+    stride: int = typer.Option(2, min=1, help="Flights keep the newest frame of every k-th decision."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Render a YOLO + COCO detection dataset of the target: random poses and servo / DQN flights, labelled
+    from the segmentation mask (the env's box), split train/val/test by world (datasets/README.md)."""
+    from ldvrl_bench.data.detect import DetectDatasetConfig, build_detect_dataset
+    from ldvrl_runtime.frames import INPUT_KINDS
+
+    choices = (*INPUT_KINDS, "both")
+    if input_kind not in choices:
+        raise UsageError(f"--input must be one of {', '.join(choices)}, got {input_kind!r}")
+    inputs = INPUT_KINDS if input_kind == "both" else (input_kind,)
+    cfg = DetectDatasetConfig(n=n, seed=seed, inputs=inputs, worlds=worlds, flight_stride=stride)
+    m = build_detect_dataset(cfg, out, progress=progress)
+    split = ", ".join(f"{s} {m['n_images'][s]}" for s in m["n_images"])
+    typer.echo(f"wrote {out}: {sum(m['n_images'].values())} images ({split}), sources {m['sources']}, "
+               f"content sha256 {m['content_sha256']}")
+
+
+@dataset_app.command("bag")
+def bag(
+    out: Path = typer.Option(..., help="The bag: a .mcap (or .db3) file, or a bag folder (never overwritten)."),
+    model: Path = typer.Option(Path("weights/dqn.onnx"), help="The exported .onnx policy that flies (as ldvrl-run)."),
+    n_episodes: int = typer.Option(2, "--episodes", min=1, help="Episodes to fly and write."),
+    seed: int = typer.Option(0, min=0, help="Evaluation seed: episode i uses evaluate's env seed for (seed, i)."),
+    depth_encoding: str = typer.Option("32FC1", help="Depth image encoding: 32FC1 (metres, exact) or 16UC1 (mm)."),
+    rgb: bool = typer.Option(True, "--rgb/--no-rgb", help="Also write the colour frames."),
+    storage: str = typer.Option("mcap", help="Storage of a bag folder: mcap or sqlite3 (a file's suffix decides)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Fly the simulator with ldvrl-run's tracker and write its frames and actions as a ROS 2 bag; replay it
+    with `ldvrl-run --model MODEL --source OUT` (agreement with the recorded actions)."""
+    from ldvrl_bench.data.bag import record_bag
+
+    res = record_bag(model, out, episodes=n_episodes, seed=seed, depth_encoding=depth_encoding, rgb=rgb,
+                     storage=storage, force=force)
+    outcomes = ", ".join(f"{e['env_seed']}:{e['outcome']}" for e in res["episodes"])
+    typer.echo(f"wrote {res['path']} ({res['bytes']} bytes, {res['depth_encoding']} depth): {res['decisions']} "
+               f"decisions in {len(res['episodes'])} episode(s) [{outcomes}]; replay: ldvrl-run --model "
+               f"{res['model']} --source {res['path']}")
