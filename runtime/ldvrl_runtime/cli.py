@@ -24,6 +24,8 @@ app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
 
 #: Default episodes of the simulator source (recordings default to all of theirs).
 SIM_EPISODES = 20
+#: ``--mavlink`` default: the simulator vehicle's end (``--source sim-mavlink``); PX4 SITL is udpin:0.0.0.0:14540.
+DEFAULT_MAVLINK = "udpout:127.0.0.1:14540"
 
 
 def _version(value: bool) -> None:
@@ -66,6 +68,21 @@ def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int
     factory = source_factory(source)
     return factory(spec=policy.spec, speeds=policy.speeds, episodes=episodes or SIM_EPISODES, seeds=seeds), \
         "closed_loop"
+
+
+def _mavlink_options(sink: str, connection: str, rate_hz: float, wait_s: float, request_mode: str | None,
+                     heartbeat_timeout_s: float, frame_timeout_s: float, action: str, action_after_s: float) -> Any:
+    """The mavlink sink's checked options (None for the other sinks, which refuse the link-only options)."""
+    from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
+
+    if sink != "mavlink":
+        if connection != DEFAULT_MAVLINK or request_mode is not None:
+            raise ValueError(f"--mavlink and --request-mode are options of --sink mavlink, not --sink {sink}")
+        return None
+    return MavlinkOptions(connection=connection, rate_hz=rate_hz, wait_s=wait_s,
+                          heartbeat_timeout_s=heartbeat_timeout_s, frame_timeout_s=frame_timeout_s,
+                          frame_timeout_action=action, frame_timeout_action_after_s=action_after_s,
+                          request_mode=request_mode)
 
 
 def _detector_maker(name: str, policy: Any, threads: int, input_kind: str | None = None,
@@ -142,6 +159,10 @@ def _print_summary(s: dict[str, Any], title: str) -> None:
         t.add_row(f"{name} p50 / p99 ms", f"{v['p50_ms']:.3f} / {v['p99_ms']:.3f}")
     faults = {k: v for k, v in s["faults"].items() if v}
     t.add_row("frame faults", ", ".join(f"{k} {v}" for k, v in faults.items()) or "none")
+    if s.get("vehicle"):
+        v = s["vehicle"]
+        t.add_row("vehicle (mavlink)", f"{v.get('autopilot_name')} system {v['system']}, mode {v['mode']} "
+                  f"(seen: {', '.join(v['modes_seen'])})")
     t.add_row("process RSS now / peak (MB)", f"{s['rss_mb']:.0f} / {s['peak_rss_mb']:.0f}")
     Console().print(t)
 
@@ -159,8 +180,26 @@ def run(
     source: str = typer.Option("sim", help="'sim' (the embedded simulator, closed loop) or a recording .npz."),
     episodes: int | None = typer.Option(None, min=1, help=f"Episodes (sim: default {SIM_EPISODES}; recording: all)."),
     seeds: str = typer.Option("0", help="Evaluation seeds of the sim source, e.g. 0,1,2 or 0-2 (as evaluate)."),
-    sink: str = typer.Option("null", help="Where commands go: print, jsonl (with --sink-out) or null."),
+    sink: str = typer.Option("null", help="Where commands go: print, jsonl (with --sink-out), null or mavlink "
+                             "(an autopilot over --mavlink; docs/flight.md)."),
     sink_out: Path | None = typer.Option(None, help="The jsonl sink's file (never overwritten)."),
+    mavlink: str = typer.Option(DEFAULT_MAVLINK, help="The mavlink sink's pymavlink connection: udpin:HOST:PORT, "
+                                "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial /dev/ttyACM0[,BAUD] "
+                                "(PX4 SITL: udpin:0.0.0.0:14540)."),
+    mavlink_rate: float = typer.Option(20.0, help="Set-points per second on the wire, repeated between decisions "
+                                       "(2 < rate <= 50)."),
+    mavlink_wait: float = typer.Option(10.0, help="Seconds to wait for the autopilot's heartbeat (and for a "
+                                       "requested mode)."),
+    request_mode: str | None = typer.Option(None, help="Ask the vehicle for offboard (PX4) or guided (ArduCopter) "
+                                            "after 1 s of streaming [default: never change mode; never arms]."),
+    heartbeat_timeout: float = typer.Option(3.0, help="No autopilot heartbeat for this many seconds: stop "
+                                            "streaming, exit 1."),
+    frame_timeout: float = typer.Option(0.5, help="No camera frame for this many seconds: the stream hovers."),
+    frame_timeout_action: str = typer.Option("hold", help="Then, after --frame-timeout-action-after more seconds: "
+                                             "hold (keep streaming zero), land or return."),
+    frame_timeout_action_after: float = typer.Option(2.0, help="Seconds of frame-timeout Hover before that action."),
+    lost_hover_after: int | None = typer.Option(None, min=1, help="Hover from the N-th consecutive decision without "
+                                                "a target box [default: off; 1 with --sink mavlink]."),
     threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads (policy and ORT detectors)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     out: Path | None = typer.Option(None, help="Also write the result record (every episode) here (new file)."),
@@ -170,13 +209,18 @@ def run(
 ) -> None:
     """Fly an exported DQN: success rate with 95% CI, per-stage latency, frame faults (or replay agreement)."""
     from ldvrl_runtime.io import make_sink
-    from ldvrl_runtime.pipeline import Tracker, serve
+    from ldvrl_runtime.io.mavlink import LinkLost, sigterm_as_exit
+    from ldvrl_runtime.pipeline import FaultPolicy, Tracker, serve
     from ldvrl_runtime.policy import OnnxPolicy
     from ldvrl_runtime.provenance import peak_rss_bytes, result_record, rss_bytes, write_json_atomic
 
     seed_list = parse_seeds(seeds)
     if out is not None and out.exists():
         raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
+    mav_opts = _mavlink_options(sink, mavlink, mavlink_rate, mavlink_wait, request_mode, heartbeat_timeout,
+                                frame_timeout, frame_timeout_action, frame_timeout_action_after)
+    if lost_hover_after is None and sink == "mavlink":
+        lost_hover_after = 1  # the env's lost_after_steps: a vehicle does not fly on without its target
     model = shipped_or_given(model, "weights")
     policy = OnnxPolicy(model, intra_op_threads=threads)
     make_detector, fixed_detector = _detector_maker(detector, policy, threads, detector_input, detector_seed)
@@ -185,18 +229,41 @@ def run(
     detector_model = model_summary(detector, DetectorOptions(
         input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
     src, outcomes_from = _open_source(source, policy, episodes, seed_list)
-    snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None)
-    tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds)
+    tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds,
+                      faults=FaultPolicy(lost_hover_after=lost_hover_after))
     n_total = getattr(src, "n_episodes", None) or len(getattr(src, "env_seeds", [])) or None
     bar_ctx, advance = _progress(progress and not as_json and sink != "print", n_total)
-    with bar_ctx, snk:
-        records = serve(src, tracker, snk, detector_for=make_detector, on_episode=advance)
+    finished: list[dict[str, Any]] = []
+
+    def on_episode(rec: dict[str, Any]) -> None:
+        finished.append(rec)
+        if advance is not None:
+            advance(rec)
+
+    with sigterm_as_exit():  # SIGTERM unwinds like Ctrl-C: the sink's close writes its final Hover
+        snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None, mavlink=mav_opts,
+                        speeds=policy.speeds)
+        try:
+            with bar_ctx, snk:
+                records = serve(src, tracker, snk, detector_for=make_detector, on_episode=on_episode)
+        except LinkLost as exc:
+            if out is not None:  # the result says so: the episodes that finished, the link's events
+                write_json_atomic(out, result_record("ldvrl-run", {
+                    "link_lost": str(exc), "episodes": len(finished), "per_episode": finished,
+                    "sink": snk.describe(), "faults": tracker.report()["faults"]}, config={"model": str(model),
+                    "source": source, "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None},
+                    seed=seed_list[0]))
+            raise
     summary = summarize(records, tracker.report(), outcomes_from=outcomes_from)
+    if sink == "mavlink":
+        summary["vehicle"] = snk.describe()["vehicle"]
     # the whole process: ORT, the detector, the source (the simulator's PyBullet too, when it is the source)
     summary["rss_mb"] = round(rss_bytes() / 2**20, 1)
     summary["peak_rss_mb"] = round(max(peak_rss_bytes(), rss_bytes()) / 2**20, 1)
     config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
-              "sink": sink, "threads": threads, "detector_input": detector_input, "detector_seed": detector_seed,
+              "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None,
+              "lost_hover_after": lost_hover_after, "threads": threads,
+              "detector_input": detector_input, "detector_seed": detector_seed,
               "detector_model": detector_model}
     results = {**summary, "policy": policy.describe(), "source": src.describe(), "sink": snk.describe(),
                "fault_policy": tracker.report()["fault_policy"], "per_episode": records}
