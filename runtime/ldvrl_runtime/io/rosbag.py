@@ -49,6 +49,7 @@ from ldvrl_runtime.io.sensor import (
     depth_holes,
     encoding_kind,
     episode_events,
+    fit_to_spec,
     image_from_buffer,
     valid_encodings,
 )
@@ -216,6 +217,7 @@ class BagSource:
             raise ValueError(f"{where} switched to encoding {enc!r} ({got}), not {kind}")
         px = image_from_buffer(msg.data, int(msg.height), int(msg.width), int(msg.step), enc, bool(msg.is_bigendian),
                                where)
+        px = fit_to_spec(px, self.spec, kind)  # before decoding: both rules are per pixel, and 72 x 128 is fewer
         if kind == "depth":
             return decode_depth(px, enc, self.spec.max_depth_m), depth_holes(px, enc)
         if kind == "rgb":

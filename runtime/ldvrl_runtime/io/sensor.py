@@ -16,7 +16,8 @@ them with the three rules below, so that every source fits, times and decides th
   ("something touches the camera"), where the tracker's NaN repair would say "far, free space". A NaN
   hole would also hand a 26%-holes frame to the tracker's rejection rule and hover a vehicle whose
   camera sees a textureless wall; a 0 hole flies it with the policy's measured behaviour.
-  The fraction of hole pixels is counted in each source's ``describe()`` (``hole_fraction``).
+  The fraction of hole pixels is counted in each source's ``describe()`` (``hole_fraction``, over the
+  pixels it decodes: a bag fits each image first, both rules being per pixel, and decodes the kept ones).
 * ``rgb8`` and ``bgr8``: colour (bgr8 is reordered to RGB). ``mono16``: a segmentation id image
   (the bags ``ldvrl-bench dataset bag`` writes from the simulator). Anything else is refused by name.
 

@@ -38,6 +38,7 @@ from ldvrl_runtime.io.sensor import (
     decode_depth,
     depth_holes,
     episode_events,
+    fit_to_spec,
 )
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
@@ -111,7 +112,7 @@ class VideoFileSource:
             if last is not None and t <= last:  # a container without usable timestamps
                 t = last + step
             last = max(t, 0.0)
-            yield SensorFrame(last, rgb=_bgr_to_rgb(bgr))
+            yield SensorFrame(last, rgb=_bgr_to_rgb(fit_to_spec(bgr, self.spec, "rgb")))
 
     def __iter__(self) -> Iterator[Event]:
         with _quiet_native_stderr():
