@@ -54,10 +54,23 @@ def shipped_or_given(path: Path, folder: str) -> Path:
     return shipped if shipped.is_file() else path
 
 
-def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int]) -> tuple[Any, str]:
-    """(the Source, where outcomes come from: "closed_loop" or "recording")."""
+def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int], *, detector: str = "seg",
+                 detector_input: str | None = None, topics: dict[str, str | None] | None = None) -> tuple[Any, str]:
+    """(the Source, where outcomes come from: "closed_loop", "recording" or "none" for live / unlabelled
+    streams). Real sensors (bags, videos, image folders, cameras) go through THE dispatch of
+    ``ldvrl_runtime.io.sensor.open_sensor_source``; then recordings; then the installed source names."""
+    from ldvrl_runtime.detectors.registry import DetectorOptions, get_detector
     from ldvrl_runtime.io import RecordedSource, source_factory
+    from ldvrl_runtime.io.sensor import open_sensor_source
 
+    kind = get_detector(detector).frame_kind(DetectorOptions(input_kind=detector_input or policy.spec.input_kind))
+    sensor = open_sensor_source(source, policy.spec, policy_kind=policy.spec.input_kind, detector_name=detector,
+                                detector_kind=kind, topics=topics, episodes=episodes)
+    if sensor is not None:
+        return sensor, "recording" if getattr(sensor, "has_outcomes", False) else "none"
+    named = ", ".join(f"--{kind}-topic {t}" for kind, t in (topics or {}).items() if t)
+    if named:
+        raise ValueError(f"{named}: topics belong to ROS 2 bags; {source} is not one")
     p = shipped_or_given(Path(source), "datasets") if source.endswith(".npz") else Path(source)
     if p.suffix == ".npz" or p.is_file():
         rec = RecordedSource(p, episodes)
@@ -177,7 +190,13 @@ def run(
                                               "the model's]."),
     detector_seed: int | None = typer.Option(None, min=0, help="Run the seeded UNTRAINED YOLO of this seed even "
                                              "when a trained one is shipped (timing only)."),
-    source: str = typer.Option("sim", help="'sim' (the embedded simulator, closed loop) or a recording .npz."),
+    source: str = typer.Option("sim", help="'sim' (the embedded simulator, closed loop), a recording .npz, a ROS 2 "
+                               "bag (folder, .mcap or .db3), a video file, an image folder, or camera:N (OpenCV "
+                               "device N); docs/flight.md 'Sensor sources'."),
+    depth_topic: str | None = typer.Option(None, help="A bag's depth image topic (16UC1 / 32FC1) [default: its only "
+                                           "one]."),
+    rgb_topic: str | None = typer.Option(None, help="A bag's colour image topic (rgb8 / bgr8) [default: its only "
+                                         "one]."),
     episodes: int | None = typer.Option(None, min=1, help=f"Episodes (sim: default {SIM_EPISODES}; recording: all)."),
     seeds: str = typer.Option("0", help="Evaluation seeds of the sim source, e.g. 0,1,2 or 0-2 (as evaluate)."),
     sink: str = typer.Option("null", help="Where commands go: print, jsonl (with --sink-out), null or mavlink "
@@ -228,7 +247,9 @@ def run(
 
     detector_model = model_summary(detector, DetectorOptions(
         input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
-    src, outcomes_from = _open_source(source, policy, episodes, seed_list)
+    src, outcomes_from = _open_source(source, policy, episodes, seed_list, detector=detector,
+                                      detector_input=detector_input,
+                                      topics={"depth": depth_topic, "rgb": rgb_topic})
     tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds,
                       faults=FaultPolicy(lost_hover_after=lost_hover_after))
     n_total = getattr(src, "n_episodes", None) or len(getattr(src, "env_seeds", [])) or None
