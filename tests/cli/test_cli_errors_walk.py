@@ -51,6 +51,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench bench pipeline": (["--pipelines", "bogus"], "bogus"),
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench replay": (["--input", "thermal"], "thermal"),
+    "ldvrl-bench dataset bag": (["--depth-encoding", "8UC1", "--out", "out/b.mcap"], "8UC1"),
     "ldvrl-bench dataset episodes": (["--model", f"{MISSING}.pt", "--out", "out/rec.npz"], f"{MISSING}.pt"),
     "ldvrl-bench dataset info": ([f"{MISSING}.npz"], f"{MISSING}.npz"),
     "ldvrl-bench dataset record": (["--policy", "psychic", "--out", "out/s.npz"], "psychic"),
@@ -78,6 +79,9 @@ OPTION_GROUP_CASES: list[tuple[str, list[str], str]] = [
      "thermal"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--detector", "yolov4-tiny", "--detector-input", "thermal"],
      "thermal"),
+    ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", "camera:x"], "camera:x"),  # sensor sources
+    ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", f"{MISSING}.mcap"], f"{MISSING}.mcap"),
+    ("ldvrl-run", ["--model", "weights/dqn.onnx", "--depth-topic", "/no/such/topic"], "/no/such/topic"),
 ]
 
 APPS: dict[str, typer.Typer] = {"ldvrl-bench": bench_app, "ldvrl-run": run_app}
