@@ -322,6 +322,8 @@ class YoloFiles:
         weights: the darknet weights (OpenCV).
         onnx: the ONNX model (ORT).
         seed: the weights seed of seeded files (None otherwise).
+        from_onnx: a trained model's shipped ONNX whose regenerated darknet weights (in the cache) ``weights``
+            is, for OpenCV (``ldvrl-bench darknet-detector --onnx ...`` makes them).
     """
 
     source: str
@@ -330,6 +332,7 @@ class YoloFiles:
     weights: Path | None
     onnx: Path | None
     seed: int | None = None
+    from_onnx: Path | None = None
 
     @property
     def model_path(self) -> Path | None:
@@ -365,6 +368,12 @@ def yolo_files(arch: str, options: DetectorOptions) -> YoloFiles:
         if trained is not None:
             return YoloFiles("trained", backend, trained.cfg, trained.path if backend == "opencv" else None,
                              trained.path if backend == "ort" else None)
+        shipped = find_trained(arch, options.input_kind, "ort") if backend == "opencv" else None
+        if shipped is not None:  # OpenCV reads the darknet weights regenerated from the shipped ONNX
+            named = shipped.record.get("cfg")
+            cfg = shipped.path.parent / Path(named).name if isinstance(named, str) else shipped.path.with_suffix(".cfg")
+            return YoloFiles("trained", backend, cfg, paths.yolo_cache_dir() / f"{shipped.path.stem}.weights", None,
+                             from_onnx=shipped.path)
     seed = 0 if options.seed is None else int(options.seed)
     weights, onnx = generated_model_paths(cfg, seed)
     return YoloFiles("seeded", backend, cfg, weights, onnx, seed)
@@ -380,6 +389,24 @@ def model_summary(name: str, options: DetectorOptions | None = None) -> str:
     return f"{name} ({kind}, {entry.backend(opts)}): {yolo_files(name, opts).label()}"
 
 
+def _check_regenerated(weights: Path, onnx: Path) -> None:
+    """The darknet weights regenerated from a shipped trained ONNX exist and were made from that very file.
+
+    Raises:
+        FileNotFoundError: not regenerated yet (the message names the command).
+        ValueError: made from another version of the ONNX file (the same command refreshes it).
+    """
+    from ldvrl_runtime.detectors.model_files import sha256_file
+
+    make = f"ldvrl-bench darknet-detector --onnx {onnx}"
+    if not weights.is_file():
+        raise FileNotFoundError(f"the trained model {onnx.name} runs on OpenCV from darknet weights regenerated "
+                                f"into {weights}, which do not exist; create them with `{make}`")
+    made_from = (read_sidecar(weights) or {}).get("from_onnx_sha256")
+    if made_from != sha256_file(onnx):
+        raise ValueError(f"{weights} was not regenerated from the current {onnx.name}; refresh it with `{make}`")
+
+
 def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
     def build(options: DetectorOptions) -> Detector:
         files = yolo_files(arch, options)
@@ -390,6 +417,8 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
             from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
 
             assert files.weights is not None and files.cfg is not None
+            if files.from_onnx is not None:
+                _check_regenerated(files.weights, files.from_onnx)
             if files.source == "seeded" and not files.weights.is_file():
                 make = ensure if options.cfg is None else regenerate_command("weights", cfg=files.cfg,
                                                                              path=files.weights)

@@ -72,7 +72,7 @@ def test_an_explicit_seed_picks_the_seeded_files_even_when_trained_ones_are_ship
 def test_without_a_trained_file_of_that_kind_arch_or_backend_the_seeded_ones_are_used(micro, weights):
     _ship(micro["rgb_onnx"], weights, "yolov4-tiny-target-rgb.onnx", trained=True)
     for opts, arch in ((DetectorOptions(input_kind="depth"), "yolov4-tiny"),  # no trained depth model
-                       (DetectorOptions(input_kind="rgb", backend="opencv"), "yolov4-tiny"),  # no trained .weights
+                       (DetectorOptions(input_kind="depth", backend="opencv"), "yolov4-tiny"),
                        (DetectorOptions(input_kind="rgb"), "yolov4"),  # a yolov4-tiny file is no yolov4
                        (DetectorOptions(input_kind="rgb", classes=80), "yolov4-tiny")):  # trained: 1 class only
         files = reg.yolo_files(arch, opts)
@@ -113,6 +113,30 @@ def test_a_trained_darknet_weights_file_runs_on_opencv_with_its_cfg(micro, weigh
     assert (files.source, files.weights, files.cfg) == ("trained", w, weights / "yolov4-tiny-target-rgb.cfg")
     det = build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", backend="opencv"))
     assert isinstance(det, DarknetYoloDetector)
+
+
+def test_opencv_runs_a_shipped_trained_onnx_through_its_regenerated_darknet_weights(micro, weights, tmp_path):
+    from ldvrl_bench.yolo.ship import darknet_from_onnx
+
+    onnx = _ship(micro["rgb_onnx"], weights, "yolov4-tiny-target-rgb.onnx", trained=True,
+                 cfg="yolov4-tiny-target-rgb.cfg")
+    shutil.copyfile(micro["rgb_cfg"], weights / "yolov4-tiny-target-rgb.cfg")
+    opts = DetectorOptions(input_kind="rgb", backend="opencv")
+    files = reg.yolo_files("yolov4-tiny", opts)
+    regenerated = tmp_path / "cache" / "yolo" / "yolov4-tiny-target-rgb.weights"
+    assert (files.source, files.weights, files.cfg, files.from_onnx) == (
+        "trained", regenerated, weights / "yolov4-tiny-target-rgb.cfg", onnx)
+    with pytest.raises(FileNotFoundError, match=r"create them with `ldvrl-bench darknet-detector --onnx "
+                                                r".*weights/yolov4-tiny-target-rgb\.onnx`"):
+        build_detector("yolov4-tiny", opts)
+    assert darknet_from_onnx(onnx) == regenerated
+    assert isinstance(build_detector("yolov4-tiny", opts), DarknetYoloDetector)
+    _ship(micro["rgb_onnx"], weights, "yolov4-tiny-target-rgb.onnx", trained=True, note="re-shipped")  # same bytes
+    assert isinstance(build_detector("yolov4-tiny", opts), DarknetYoloDetector)
+    other = _ship(micro["depth_onnx"], weights, "yolov4-tiny-target-rgb.onnx", trained=True)  # another file
+    with pytest.raises(ValueError, match=rf"{regenerated} was not regenerated from the current {other.name}; "
+                                         r"refresh it with `ldvrl-bench darknet-detector --onnx "):
+        build_detector("yolov4-tiny", opts)
 
 
 def test_a_weights_file_without_its_cfg_is_left_out(micro, weights):
