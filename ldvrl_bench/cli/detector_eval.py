@@ -140,3 +140,6 @@ def eval_detector(
     typer.echo(f"{weights.name} on {data} {split} ({ds.kind}, {metrics['n_images']} images, "
                f"{metrics['n_targets']} targets): mAP@0.5 {fmt(metrics['map50'])}, mAP@0.5:0.95 "
                f"{fmt(metrics['map50_95'])}, AR@100 {fmt(metrics['ar100'])}")
+    for src, m in metrics["by_source"].items():
+        typer.echo(f"  {src}: {m['n_images']} images, {m['n_targets']} targets: mAP@0.5 {fmt(m['map50'])}, "
+                   f"mAP@0.5:0.95 {fmt(m['map50_95'])}")

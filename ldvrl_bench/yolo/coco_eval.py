@@ -210,12 +210,14 @@ def detections_of(detector: Detector, frame: np.ndarray) -> list[Detection]:
     return [] if det is None else [det]
 
 
-def coco_metrics(gt: dict[str, Any], detections: list[dict[str, Any]]) -> dict[str, Any]:
+def coco_metrics(gt: dict[str, Any], detections: list[dict[str, Any]],
+                 image_ids: list[int] | None = None) -> dict[str, Any]:
     """pycocotools COCOeval (bbox) of ``detections`` against ``gt``, silenced.
 
     Args:
         gt: COCO ground truth (images, annotations, categories).
         detections: COCO results: {"image_id", "category_id", "bbox": [x, y, w, h], "score"} each.
+        image_ids: score these images only (COCOeval ``params.imgIds``); None = every image of ``gt``.
 
     Returns:
         {name: value} for ``STAT_NAMES`` (None where COCO has no value: -1, e.g. no box in an area bucket),
@@ -244,11 +246,15 @@ def coco_metrics(gt: dict[str, Any], detections: list[dict[str, Any]]) -> dict[s
         ev = COCOeval(coco_gt, coco_dt, iouType="bbox")
         ev.params.areaRng = [list(r) for r in AREA_RANGES.values()]
         ev.params.areaRngLbl = list(AREA_RANGES)
+        if image_ids is not None:
+            ev.params.imgIds = sorted(image_ids)
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
     out: dict[str, Any] = {name: (None if v < 0 else float(v)) for name, v in zip(STAT_NAMES, ev.stats, strict=True)}
-    out.update(n_images=len(gt["images"]), n_targets=len(gt["annotations"]), n_detections=len(detections),
+    ids = {im["id"] for im in gt["images"]} if image_ids is None else set(image_ids)
+    out.update(n_images=len(ids), n_targets=sum(a["image_id"] in ids for a in gt["annotations"]),
+               n_detections=sum(d["image_id"] in ids for d in detections),
                area_ranges={k: list(v) for k, v in AREA_RANGES.items()})
     return out
 
@@ -264,7 +270,8 @@ def evaluate_detector(detector: Detector, split: DetectionSplit,
         progress: called with 1 after each image.
 
     Returns:
-        ``coco_metrics`` plus "split" and "input".
+        ``coco_metrics`` plus "split", "input" and "by_source" (mAP@0.5, mAP@0.5:0.95, AR@100 over the images of
+        each frame source, where the COCO images say their ``source``).
 
     Raises:
         ValueError: the detector reads another frame kind, or its class count is not the dataset's.
@@ -283,4 +290,12 @@ def evaluate_detector(detector: Detector, split: DetectionSplit,
             progress(1)
     metrics = coco_metrics(split.gt, results)
     metrics.update(split=split.split, input=split.kind)
+    # the same score over each frame source (random poses vs flights: what the tracker sees), when recorded
+    sources: dict[str, list[int]] = {}
+    for image in split.gt["images"]:
+        if "source" in image:
+            sources.setdefault(str(image["source"]), []).append(image["id"])
+    metrics["by_source"] = {src: {k: v for k, v in coco_metrics(split.gt, results, ids).items()
+                                  if k in ("map50", "map50_95", "ar100", "n_images", "n_targets")}
+                            for src, ids in sorted(sources.items())}
     return metrics

@@ -58,6 +58,8 @@ def test_weights_with_its_sibling_cfg_and_the_text_line(files):
     assert r.exit_code == 0, r.output
     assert r.output.startswith(f"rgb1.weights on {files['data']} val (rgb, 2 images, ")
     assert "mAP@0.5 " in r.output and "mAP@0.5:0.95 " in r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 2 and lines[1].startswith("  random_pose: 2 images, ")  # the one frame source here
 
 
 def test_depth_model_reads_the_depth_images(files, tmp_path):

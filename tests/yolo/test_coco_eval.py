@@ -295,3 +295,25 @@ def test_an_image_of_another_size_or_a_missing_png(tmp_path):
     cv2.imwrite(str(root / "rgb" / "images" / "test" / "000002.png"), np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ValueError, match=r"000002.png is uint8 \(10, 10, 3\), expected uint8 \(72, 128, 3\)"):
         evaluate_detector(FakeDetector({}), split)
+
+
+def test_scores_per_frame_source(tmp_path):
+    root = write_split(tmp_path, {1: [10.0, 10.0, 10.0, 10.0], 2: [50.0, 30.0, 10.0, 10.0], 3: None})
+    ann = root / "annotations" / "test.json"
+    gt = json.loads(ann.read_text())
+    for im, src in zip(gt["images"], ("random_pose", "servo_flight", "servo_flight"), strict=True):
+        im["source"] = src
+    ann.write_text(json.dumps(gt))
+    fake = FakeDetector({1: [Detection(10, 10, 20, 20, 0.9)]})  # finds image 1's target, misses image 2's
+    m = evaluate_detector(fake, load_split(root, "test", "rgb"))
+    # all images: one TP of two targets: precision 1 up to recall 0.5 (51 of the 101 recall points), then
+    # nothing: AP = 51 / 101
+    assert m["map50"] == pytest.approx(51 / 101, abs=1e-12)
+    assert m["by_source"]["random_pose"]["map50"] == pytest.approx(1.0, abs=1e-12)
+    assert m["by_source"]["servo_flight"]["map50"] == 0.0
+    assert (m["by_source"]["servo_flight"]["n_images"], m["by_source"]["servo_flight"]["n_targets"]) == (2, 1)
+
+
+def test_no_source_keys_no_breakdown(tmp_path):
+    root = write_split(tmp_path, {1: None})
+    assert evaluate_detector(FakeDetector({}), load_split(root, "test", "rgb"))["by_source"] == {}
