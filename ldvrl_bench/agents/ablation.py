@@ -17,7 +17,7 @@ each trained with ``ldvrl-bench train`` (the plan's commands are the exact argum
 reaches 0.9 at epoch 216; the paper preset stays at ~20-25 steps for all 400. A run stopped at 200 is still
 mid-rise, so a variant that learns like the tuned preset and one that learns 20% slower look alike; 250
 is 34 episodes past the tuned runs' 0.9 point, at ~45% of the 400-episode cost (the first 250 episodes
-hold ~7,600 of a learning run's ~16,700 steps). **The exploration schedule is kept**: the presets decay
+hold an estimated ~7,400 of a learning run's ~16,700 steps). **The exploration schedule is kept**: the presets decay
 epsilon over a fraction of the run's episodes written for 400 (tuned 0.3: episode 120; paper 0.5:
 episode 200), so every run of the plan sets ``exploration_fraction`` to ``fraction * 400 / episodes``
 (capped at 1): a 250-episode run then explores exactly like the first 250 episodes of the 400-episode
@@ -366,12 +366,10 @@ def report(directory: Path, *, out: Path | None = None, conditions: Sequence[str
         "unfinished": [run names], "conditions", "episodes", "split": "validation"}.
     """
     from ldvrl_bench.agents.evaluation import summarize
-    from ldvrl_bench.agents.suite import SEED_SETS, run_suite
+    from ldvrl_bench.agents.suite import CONDITIONS, SEED_SETS, run_suite
     from ldvrl_runtime.detectors.model_files import sha256_file
     from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
     from ldvrl_runtime.provenance import result_record
-
-    from ldvrl_bench.agents.suite import CONDITIONS
 
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown or not conditions:

@@ -4,7 +4,8 @@ Algorithm 1, as run by :func:`ldvrl_bench.agents.training.train`:
 
 1. Q with random weights, target Q' = Q, replay D = [].
 2. ``learning_starts`` steps of uniformly random actions fill D (not counted as training episodes).
-3. For each training episode ("epoch", see docs/paper-notes.md), for each step: epsilon-greedy action,
+3. For each training episode ("epoch", see docs/paper-notes.md), for each step: epsilon-greedy action
+   (ours: the paper names epsilon-greedy only for the warm-up and no schedule for training),
    store (s, a, r, s', done), then every ``train_frequency`` steps do ``gradient_steps`` updates:
    sample a batch, y = r + gamma * (1 - done) * max_a' Q'(s', a'), minimise mean (Q(s, a) - y)^2;
    every ``target_update_interval`` training steps copy Q -> Q'.

@@ -22,7 +22,8 @@ def test_plan_prints_every_run_and_its_train_command(tmp_path):
     commands = [ln for ln in lines if ln.startswith("ldvrl-bench train ")]
     assert len(commands) == 20
     assert "# paper+loss-s0: added to paper: loss mse -> huber" in lines
-    assert (f"ldvrl-bench train --algo dqn --preset paper --episodes 250 --seed 0 --out {tmp_path / 'abl'}/paper+loss-s0 "
+    run_dir = tmp_path / "abl" / "paper+loss-s0"
+    assert (f"ldvrl-bench train --algo dqn --preset paper --episodes 250 --seed 0 --out {run_dir} "
             "--set loss=huber --set exploration_fraction=0.8 --no-progress") in commands
     assert not (tmp_path / "abl").exists()  # plan writes nothing
     js = runner.invoke(app, ["ablation", "plan", "--episodes", "200", "--seeds", "0-2", "--json"])
