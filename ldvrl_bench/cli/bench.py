@@ -58,6 +58,53 @@ def env_cmd(
     Console().print(t)
 
 
+@bench_app.command("mavlink")
+def mavlink_cmd(
+    model: Path | None = typer.Option(None, "--model", help="Exported policy (.onnx; default: the shipped "
+                                                           "weights/dqn.onnx)."),
+    episodes: int = typer.Option(20, min=1, help="Episodes of each loop (evaluation env seeds, as evaluate)."),
+    seeds: str = typer.Option("0", help="Evaluation seeds, e.g. 0,1,2 or 0-2."),
+    mavlink_rate: float = typer.Option(20.0, help="Set-points per second on the wire (2 < rate <= 50)."),
+    threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads."),
+    out: Path | None = typer.Option(None, "--out", help="Write mavlink.json (result record) and mavlink.md here."),
+    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
+    force: bool = typer.Option(False, "--force", help="Write into an --out folder that already holds files."),
+) -> None:
+    """The closed loop over MAVLink (UDP, the sim as the vehicle) vs in-process on the same env seeds: success
+    of each, whether every action matched, and the frame -> set-point latency the link adds."""
+    import sys
+
+    from ldvrl_bench.bench.mavlink import markdown, run_mavlink_bench, write_outputs
+    from ldvrl_runtime.fileio import check_new_folder
+    from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
+    from ldvrl_runtime.paths import shipped_file
+    from ldvrl_runtime.seeds import eval_env_seeds, parse_seeds
+
+    MavlinkOptions("udpout:127.0.0.1:14540", rate_hz=mavlink_rate)  # a bad rate: one line, before any work
+    seed_list = parse_seeds(seeds)
+    model = model if model is not None else shipped_file("dqn.onnx")
+    if not model.is_file():
+        raise ValueError(f"--model {model} does not exist")
+    if out is not None:
+        check_new_folder(out, force=force)
+    say = None if as_json else (lambda line: typer.echo(line, err=True))
+    res = run_mavlink_bench(model, env_seeds=eval_env_seeds(seed_list, episodes), rate_hz=mavlink_rate,
+                            threads=threads, progress=say)
+    command = "ldvrl-bench bench mavlink " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else \
+        "ldvrl-bench bench mavlink"
+    record = result_record("bench-mavlink", res, config={"model": str(model), "episodes": episodes,
+                                                         "seeds": seed_list, "rate_hz": mavlink_rate,
+                                                         "threads": threads, "command": command}, seed=seed_list[0])
+    if out is not None:
+        write_outputs(out, record)
+    if as_json:
+        typer.echo(json.dumps(res, indent=2, default=str))
+        return
+    typer.echo(markdown(record))
+    if out is not None:
+        typer.echo(f"wrote {out}/mavlink.{{json,md}}")
+
+
 @bench_app.command("replay")
 def replay_cmd(
     capacity: int = typer.Option(10_000, min=1, help="Transitions to fill the buffer with (paper 10,000)."),

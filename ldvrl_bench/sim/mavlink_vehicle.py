@@ -276,7 +276,11 @@ class SimVehicle:
     """
 
     def __init__(self, connection: str, speeds: ActionSpeeds, config: VehicleConfig | None = None) -> None:
-        from pymavlink import mavutil
+        try:
+            from pymavlink import mavutil
+        except ImportError:
+            raise ValueError("the sim vehicle needs pymavlink, which is not installed: "
+                             "pip install 'ldvrl-bench[mavlink]'") from None
 
         self.config = cfg = config or VehicleConfig()
         self.connection_string = connection

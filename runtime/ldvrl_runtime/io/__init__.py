@@ -31,7 +31,7 @@ __all__ = ["HOVER_COMMAND", "SINKS", "SOURCE_GROUP", "ClosedLoopSource", "Episod
 #: Entry-point group of source factories: ``name = "package.module:factory"``.
 SOURCE_GROUP = "ldvrl_runtime.sources"
 #: What to install for each source the toolkit provides.
-SOURCE_EXTRAS = {"sim": "pip install 'ldvrl-bench[sim]'"}
+SOURCE_EXTRAS = {"sim": "pip install 'ldvrl-bench[sim]'", "sim-mavlink": "pip install 'ldvrl-bench[sim,mavlink]'"}
 
 
 def source_names() -> list[str]:
