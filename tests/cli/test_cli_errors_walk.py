@@ -48,7 +48,6 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench ablation report": ([MISSING], MISSING),
     "ldvrl-bench ablation run": (["--out", EXISTING], EXISTING),  # a file where the ablation's folder goes
     "ldvrl-bench bench env": (["--steps", "0"], "'0'"),
-    "ldvrl-bench bench mavlink": (["--mavlink-rate", "60"], "60"),
     "ldvrl-bench bench pipeline": (["--pipelines", "bogus"], "bogus"),
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench replay": (["--input", "thermal"], "thermal"),
@@ -83,6 +82,7 @@ OPTION_GROUP_CASES: list[tuple[str, list[str], str]] = [
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", "camera:x"], "camera:x"),  # sensor sources
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", f"{MISSING}.mcap"], f"{MISSING}.mcap"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--depth-topic", "/no/such/topic"], "/no/such/topic"),
+    ("ldvrl-run", ["--model", "weights/dqn.onnx", "--sink", "mavlink", "--mavlink", "bogus"], "'bogus'"),  # mavlink
 ]
 
 APPS: dict[str, typer.Typer] = {"ldvrl-bench": bench_app, "ldvrl-run": run_app}
