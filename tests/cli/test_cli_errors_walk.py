@@ -48,6 +48,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench ablation report": ([MISSING], MISSING),
     "ldvrl-bench ablation run": (["--out", EXISTING], EXISTING),  # a file where the ablation's folder goes
     "ldvrl-bench bench env": (["--steps", "0"], "'0'"),
+    "ldvrl-bench bench mavlink": (["--mavlink-rate", "60"], "60"),
     "ldvrl-bench bench pipeline": (["--pipelines", "bogus"], "bogus"),
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench replay": (["--input", "thermal"], "thermal"),
