@@ -169,3 +169,10 @@ def test_a_lost_heartbeat_ends_the_run_with_exit_1_and_the_result_says_so(files,
         assert [e["event"] for e in body["sink"]["events"]][-1] == "heartbeat_lost"
     finally:
         fake.close()
+
+
+def test_without_pymavlink_the_sink_names_the_extra(files, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pymavlink", None)  # `from pymavlink import mavutil` now fails
+    model, rec = files
+    line = one_line_error(run("--model", model, "--source", rec, "--sink", "mavlink", "--no-progress"))
+    assert line == "error: the mavlink sink needs pymavlink, which is not installed: pip install 'ldvrl-bench[mavlink]'"
