@@ -251,3 +251,13 @@ def test_cli_refuses_a_bad_input_kind(tmp_path):
     r = CliRunner().invoke(app, ["dataset", "detect", "--n", "3", "--input", "seg", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2
     assert one_line_error(r) == "error: --input must be one of depth, rgb, both, got 'seg'"
+
+
+def test_the_shipped_card_matches_the_generator():
+    """datasets/detect-v1.json names a command the CLI still accepts for the config it describes."""
+    card = json.loads((Path(__file__).parents[2] / "datasets" / "detect-v1.json").read_text())
+    assert card["command"] == regenerate_command(DetectDatasetConfig(n=6000, seed=0))
+    assert sum(card["n_images"].values()) == 6000 == sum(card["sources"].values())
+    assert {s: len(v) for s, v in card["world_seeds"].items()} == split_worlds(60, (0.7, 0.15, 0.15))
+    assert card["world_seeds"]["train"] + card["world_seeds"]["val"] + card["world_seeds"]["test"] == \
+        draw_world_seeds(0, 60)
