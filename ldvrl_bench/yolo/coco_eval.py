@@ -105,7 +105,7 @@ def load_split(data_dir: str | Path, split: str = "test", kind: str = "rgb") -> 
         ValueError: unknown split or kind; a missing, empty or malformed dataset folder or COCO file; an image
             or box that contradicts the manifest (a box outside the image, an unknown category, ...).
     """
-    root = Path(data_dir)
+    root = Path(data_dir).expanduser()
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     if kind not in INPUT_KINDS:
