@@ -27,7 +27,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ldvrl_bench.data.detect import CATEGORY_ID, DATASET_FORMAT, SPLITS
+from ldvrl_bench.data.detect import CATEGORY_ID, SPLITS
+from ldvrl_bench.yolo.data import read_manifest
 from ldvrl_runtime.detectors.base import Detection, Detector
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, INPUT_KINDS, dequantize_depth
 
@@ -110,19 +111,8 @@ def load_split(data_dir: str | Path, split: str = "test", kind: str = "rgb") -> 
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     if kind not in INPUT_KINDS:
         raise ValueError(f"unknown input kind {kind!r}; choose from {', '.join(INPUT_KINDS)}")
-    if not root.is_dir():
-        raise ValueError(f"dataset folder {root} does not exist (make one with `ldvrl-bench dataset detect`)")
+    manifest = read_manifest(root)  # THE manifest check of the dataset readers (folder, JSON, format, classes)
     manifest_path = root / "manifest.json"
-    if not manifest_path.is_file():
-        what = "it is empty" if not any(root.iterdir()) else "it has no manifest.json"
-        raise _fail(root, f"{what} (make one with `ldvrl-bench dataset detect`)")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise _fail(root, f"manifest.json is not JSON ({e})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
-        got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
-        raise _fail(root, f"manifest.json format is {got!r}, expected {DATASET_FORMAT!r}")
     try:
         classes = tuple(str(c) for c in manifest["classes"])
         width, height = (int(v) for v in manifest["image_size"])
@@ -131,8 +121,6 @@ def load_split(data_dir: str | Path, split: str = "test", kind: str = "rgb") -> 
         max_depth = float(manifest.get("max_depth_m", DEFAULT_MAX_DEPTH_M))
     except (KeyError, TypeError, ValueError) as e:
         raise _fail(root, f"manifest.json lacks or garbles {e}") from None
-    if not classes:
-        raise _fail(root, "manifest.json lists no classes")
     if kind not in inputs:
         raise ValueError(f"{root} has no {kind} images (it has {', '.join(inputs)}); regenerate it with "
                          f"`ldvrl-bench dataset detect --input {kind}` or evaluate a {' or '.join(inputs)} model")

@@ -75,13 +75,13 @@ def test_depth_model_reads_the_depth_images(files, tmp_path):
 def test_empty_and_malformed_datasets(files, tmp_path):
     (tmp_path / "empty").mkdir()
     msg = one_line_error(run("--weights", files["rgb1.onnx"], "--data", tmp_path / "empty"))
-    assert msg == (f"error: {tmp_path / 'empty'} is not a usable detection dataset: it is empty (make one with "
-                   "`ldvrl-bench dataset detect`)")
+    assert msg == (f"error: --data {tmp_path / 'empty'} is not a detection dataset: it has no manifest.json "
+                   "(make one with `ldvrl-bench dataset detect --out DIR`)")
     bad = tmp_path / "bad"
     shutil.copytree(files["data"], bad)
     (bad / "manifest.json").write_text("{oops")
     msg = one_line_error(run("--weights", files["rgb1.onnx"], "--data", bad))
-    assert msg.startswith(f"error: {bad} is not a usable detection dataset: manifest.json is not JSON")
+    assert msg.startswith(f"error: {bad / 'manifest.json'} is not valid JSON (")
 
 
 def test_a_label_outside_the_image(files, tmp_path):

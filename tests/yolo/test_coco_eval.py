@@ -213,24 +213,22 @@ def test_unknown_split_and_kind(tmp_path):
 
 
 def test_missing_and_empty_folders(tmp_path):
-    with pytest.raises(ValueError, match="does not exist"):
+    # the manifest checks are the training reader's (ldvrl_bench.yolo.data.read_manifest): one set of messages
+    with pytest.raises(ValueError, match=r"^--data .*nope is not a folder \(make one with `ldvrl-bench dataset detect"):
         load_split(tmp_path / "nope")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ValueError, match=r"is not a usable detection dataset: it is empty"):
+    with pytest.raises(ValueError, match=r"empty is not a detection dataset: it has no manifest.json"):
         load_split(tmp_path / "empty")
-    (tmp_path / "other").mkdir()
-    (tmp_path / "other" / "x.txt").write_text("")
-    with pytest.raises(ValueError, match="it has no manifest.json"):
-        load_split(tmp_path / "other")
 
 
 @pytest.mark.parametrize("text, match", [
-    ("{not json", "manifest.json is not JSON"),
-    ('{"format": "something else"}', "format is 'something else', expected 'ldvrl-detect-dataset v1'"),
-    ("[1, 2]", "format is 'list'"),
-    ('{"format": "ldvrl-detect-dataset v1", "classes": ["target"]}', "lacks or garbles 'image_size'"),
+    ("{not json", "manifest.json is not valid JSON"),
+    ('{"format": "something else"}', "format 'something else', expected 'ldvrl-detect-dataset v1'"),
+    ("[1, 2]", "format 'list'"),
+    ('{"format": "ldvrl-detect-dataset v1", "classes": ["target"]}',
+     "is not a usable detection dataset: manifest.json lacks or garbles 'image_size'"),
     ('{"format": "ldvrl-detect-dataset v1", "classes": [], "image_size": [128, 72], "inputs": ["rgb"]}',
-     "lists no classes"),
+     "'classes' must be a non-empty list of names"),
 ])
 def test_malformed_manifests(tmp_path, text, match):
     root = write_split(tmp_path, {1: None})
