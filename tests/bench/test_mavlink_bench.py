@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 
+from cli_output import one_line_error
 from typer.testing import CliRunner
 
-from cli_output import one_line_error
 from ldvrl_bench.cli import app
 
 runner = CliRunner()
