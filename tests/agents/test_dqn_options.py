@@ -129,3 +129,26 @@ def test_the_train_command_sets_the_options():
     assert cfg.n_step == 3 and cfg.dueling is True
     with pytest.raises(ValueError, match=r"DQNConfig\.n_step"):
         apply_agent_overrides(DQNConfig.tuned(), parse_assignments(["n_step=three"], "--set"))
+
+
+@pytest.mark.parametrize("options", [{"n_step": 3}, {"dueling": True}])
+def test_each_option_still_learns_the_toy_credit_assignment_task(tmp_path, options):
+    """tests/agents/test_training_loop.py's learning test with the option on: with ``reward_delay=1`` no reward
+    depends on the current action, so the n-step sums and bootstrap (or the dueling head's Q) must carry the
+    credit (measured: success 0.95 / 1.00 and return 23.1 / 26.8 for n_step=3 / dueling, vs 1.00 and 17.0
+    without; random play ~16% and return ~4)."""
+    from ldvrl_bench.agents.episodes import run_episodes
+    from ldvrl_bench.agents.toy_env import ToyTrackingEnv
+    from ldvrl_runtime.seeds import eval_env_seed
+
+    env_kwargs = {"reward_delay": 1, "lost_reward": 0.0}
+    cfg = DQNConfig.tuned(learning_starts=200, buffer_size=5000, batch_size=32, learning_rate=1e-3,
+                          target_update_interval=100, exploration_fraction=0.4, precision="fp32",
+                          network=NetworkConfig(fc_dims=(64, 64), head_hidden=(64,)), **options)
+    rc = RunConfig(algo="dqn", episodes=40, seed=0, env="toy", env_kwargs=env_kwargs, checkpoint_every=100,
+                   tensorboard=False, torch_threads=1)
+    train(rc, cfg, tmp_path / "run", progress=False)
+    agent, _ = load_model(tmp_path / "run" / "model.pt")
+    greedy = run_episodes(agent.policy(), ToyTrackingEnv(**env_kwargs), [eval_env_seed(0, i) for i in range(20)])
+    assert np.mean([r["success"] for r in greedy]) >= 0.8
+    assert np.mean([r["return"] for r in greedy]) >= 14.0
