@@ -150,8 +150,10 @@ def test_a_command_outside_the_action_table_leaves_as_hover_and_is_counted(ap):
 
 def test_no_frame_for_the_timeout_hovers_from_the_stream_thread(ap):
     with open_sink(ap, frame_timeout_s=0.3) as sink:
-        sink.tick(5.0)
-        fault = time.monotonic()  # the last frame: the source stalls, no more tick()
+        # read the clock BEFORE the last frame: the sink's watchdog starts inside tick(), so this fault time is
+        # never later than the sink's and the lower bound below cannot fail on a descheduled test thread
+        fault = time.monotonic()
+        sink.tick(5.0)  # the last frame: the source stalls, no more tick()
         sink.send(FORWARD, 5.0, 6)
         fwd = ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
         assert fwd is not None
@@ -175,8 +177,8 @@ def test_no_frame_for_the_timeout_hovers_from_the_stream_thread(ap):
 @pytest.mark.parametrize(("action", "mav_cmd"), [("land", 21), ("return", 20)])
 def test_a_longer_frame_timeout_sends_land_or_return_once_and_latches_hover(ap, action: str, mav_cmd: int):
     with open_sink(ap, frame_timeout_s=0.2, frame_timeout_action=action, frame_timeout_action_after_s=0.3) as sink:
-        sink.tick(1.0)
-        fault = time.monotonic()  # the last frame
+        fault = time.monotonic()  # read before the last frame (see the test above)
+        sink.tick(1.0)  # the last frame
         sink.send(FORWARD, 1.0, 6)
         fwd = ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
         assert fwd is not None
