@@ -122,6 +122,7 @@ class MavlinkSink(Sink):
         self._timeout_state: str | None = None  # None, "hover" (frame timeout), "action" (land/return sent)
         self._outbox: list[tuple[int, tuple[float, ...]]] = []
         self._last_setpoint_wall = -math.inf
+        self._last_decision_wall = -math.inf  # when the newest new set-point (not a repeat) left
         self._last_ap_heartbeat = -math.inf
         self._acks: dict[int, int] = {}
         self.lost: str | None = None
@@ -189,6 +190,7 @@ class MavlinkSink(Sink):
             if self._fresh:
                 self.counts["superseded"] += 1
             self._current, self._fresh = (command, float(timestamp_s)), True
+        self._wake()  # a new decision may leave at once (see _stream_loop)
 
     def _close(self) -> None:
         with self._lock:
@@ -289,13 +291,24 @@ class MavlinkSink(Sink):
                 self._send_heartbeat()
                 next_beat = max(next_beat + HEARTBEAT_PERIOD_S, now)
             self._flush_outbox()
-            if now >= self._last_setpoint_wall + self.period_s:
+            # Repeats keep the fixed period. A NEW set-point does not wait for the next repeat slot: it leaves as
+            # soon as the previous new one is a period old (so at most `rate` decisions a second, and at most
+            # twice that many set-points in all), which takes the stream's phase out of the decision latency.
+            with self._lock:
+                fresh = self._fresh
+            due_send = self._last_decision_wall + self.period_s if fresh else self._last_setpoint_wall + self.period_s
+            if fresh and self._last_setpoint_wall + self.period_s < due_send:
+                due_send = self._last_setpoint_wall + self.period_s
+            if now >= due_send:
                 with self._lock:
                     current, fresh, self._fresh = self._current, self._fresh, False
                 self._send_setpoint(*current)
-                if not fresh:
+                if fresh:
+                    self._last_decision_wall = self._last_setpoint_wall
+                else:
                     self.counts["repeat"] += 1
-            due = min(self._last_setpoint_wall + self.period_s, next_beat,
+                due_send = self._last_setpoint_wall + self.period_s
+            due = min(due_send, next_beat,
                       self._last_ap_heartbeat + opts.heartbeat_timeout_s + 1e-3, self._watchdog_due())
             timeout = max(0.0, due - time.monotonic())
             if len(fds) == 1:  # no descriptor to wait on (some transports): poll

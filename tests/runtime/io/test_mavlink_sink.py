@@ -401,7 +401,8 @@ def test_a_signal_ends_the_process_with_a_final_zero_on_the_wire(ap, sig: str, c
         assert ap.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0, timeout=5.0)
         sent = time.monotonic()
         proc.send_signal(getattr(signal, sig))
-        assert proc.wait(timeout=5) == code, proc.stderr.read() if proc.stderr else ""
+        # 20 s: generous for a loaded 2-core CI machine (the exit itself takes ~20 ms; see the dt bound below)
+        assert proc.wait(timeout=20) == code, proc.stderr.read() if proc.stderr else ""
         zero = ap.wait_for(lambda r: r.t > sent and is_zero(r), timeout=1.0)
         assert zero is not None, "no zero set-point after the signal"
         assert is_zero(ap.setpoints()[-1])
