@@ -65,8 +65,12 @@ def _loop_summary(records: list[dict[str, Any]], tracker_report: dict[str, Any],
 
 
 def run_mavlink_bench(model: str | Path, *, env_seeds: Sequence[int], rate_hz: float = 20.0, threads: int = 1,
-                      progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                      stepping: str = "lockstep", progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Fly ``model`` in-process and over MAVLink on ``env_seeds``; the comparison (module docstring).
+
+    ``stepping="lockstep"`` steps the world as soon as the answer arrives, so decisions come faster than a real
+    vehicle's (one per 0.5 s) and the sink's rate limit (``rate_hz`` decisions a second) shows up in the latency;
+    ``"realtime"`` steps every 0.5 s of wall time, as a vehicle does: its latency is the one a flight sees.
 
     Raises:
         ValueError: a bad rate (2 < rate_hz <= 50) or model.
@@ -99,7 +103,7 @@ def run_mavlink_bench(model: str | Path, *, env_seeds: Sequence[int], rate_hz: f
     say(f"over MAVLink (UDP 127.0.0.1, {rate_hz:g} Hz set-points): {len(seeds)} episodes")
     t0 = time.perf_counter()
     with SimMavlinkSource(seeds, policy.spec, policy.speeds, vehicle_connection="udpin:127.0.0.1:0",
-                          log=None) as src:
+                          log=None, stepping=stepping) as src:
         opts = MavlinkOptions(f"udpout:127.0.0.1:{src.vehicle.port}", rate_hz=rate_hz, request_mode="offboard")
         mav_tracker = Tracker(None, policy, policy.spec, policy.speeds)
         with MavlinkSink(opts, policy.speeds) as sink:
@@ -121,7 +125,7 @@ def run_mavlink_bench(model: str | Path, *, env_seeds: Sequence[int], rate_hz: f
         added = {f"{q}_ms": over["frame_to_command_ms"][f"{q}_ms"] - in_proc["frame_to_command_ms"][f"{q}_ms"]
                  for q in ("p50", "p99", "mean")}
     return {
-        "model": str(model), "env_seeds": seeds, "rate_hz": rate_hz, "threads": threads,
+        "model": str(model), "env_seeds": seeds, "rate_hz": rate_hz, "threads": threads, "stepping": stepping,
         "in_process": {**in_proc, "wall_s": round(ref_wall, 2)},
         "mavlink": {**over, "wall_s": round(mav_wall, 2), "link_up_s": round(link_up_s, 2),
                     "vehicle_flew": {r: reasons.count(r) for r in sorted(set(reasons))},
@@ -142,7 +146,7 @@ def markdown(record: dict[str, Any]) -> str:
     """The result as Markdown: one row per loop, then the equality and the added latency."""
     res, m = record["results"], record["machine"]
     rows = [("in-process (`actuate`)", res["in_process"]),
-            (f"MAVLink (UDP, {res['rate_hz']:g} Hz set-points, lock-step)", res["mavlink"])]
+            (f"MAVLink (UDP, {res['rate_hz']:g} Hz set-points, {res.get('stepping', 'lockstep')})", res["mavlink"])]
     lines = ["# Closed loop over MAVLink vs in-process (issue 13)", "",
              f"Machine: {m.get('cpu_model')}, {m.get('usable_cpus')} usable CPUs; model `{res['model']}`; "
              f"{len(res['env_seeds'])} episodes on env seeds {res['env_seeds'][0]}...{res['env_seeds'][-1]}.", ""]
@@ -161,8 +165,9 @@ def markdown(record: dict[str, Any]) -> str:
                   f"({res['compared_decisions']} decisions compared, {res['differing_decisions']} differ); "
                   f"same outcomes and lengths: {'yes' if res['same_outcomes'] else 'NO'}.",
               f"- Added latency of the MAVLink path (frame -> set-point received by the vehicle, minus frame -> "
-              f"actuate): p50 +{_ms(add, 'p50_ms')} ms, p99 +{_ms(add, 'p99_ms')} ms (a set-point waits for the "
-              f"next stream slot: {1000 / res['rate_hz']:.0f} ms period).",
+              f"actuate): p50 +{_ms(add, 'p50_ms')} ms, p99 +{_ms(add, 'p99_ms')} ms (a new decision waits only "
+              f"while the previous one is less than a period, {1000 / res['rate_hz']:.0f} ms, old: lock-step "
+              f"decisions come faster than that, real-time ones every 500 ms).",
               f"- The vehicle flew: {res['mavlink']['vehicle_flew']}; link up (heartbeat, 1 s stream, OFFBOARD) in "
               f"{res['mavlink']['link_up_s']} s.", ""]
     return "\n".join(lines)

@@ -66,6 +66,8 @@ def mavlink_cmd(
     seeds: str = typer.Option("0", help="Evaluation seeds, e.g. 0,1,2 or 0-2."),
     mavlink_rate: float = typer.Option(20.0, help="Set-points per second on the wire (2 < rate <= 50)."),
     threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads."),
+    stepping: str = typer.Option("lockstep", help="lockstep (the world steps when the answer arrives: fast, "
+                                 "exact) or realtime (a step every 0.5 s of wall time, the latency a vehicle sees)."),
     out: Path | None = typer.Option(None, "--out", help="Write mavlink.json (result record) and mavlink.md here."),
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
     force: bool = typer.Option(False, "--force", help="Write into an --out folder that already holds files."),
@@ -81,6 +83,10 @@ def mavlink_cmd(
     from ldvrl_runtime.seeds import eval_env_seeds, parse_seeds
 
     MavlinkOptions("udpout:127.0.0.1:14540", rate_hz=mavlink_rate)  # a bad rate: one line, before any work
+    from ldvrl_bench.sim.mavlink_source import STEPPING
+
+    if stepping not in STEPPING:
+        raise ValueError(f"--stepping must be one of {', '.join(STEPPING)}, got {stepping!r}")
     seed_list = parse_seeds(seeds)
     model = model if model is not None else shipped_file("dqn.onnx")
     if not model.is_file():
@@ -89,12 +95,13 @@ def mavlink_cmd(
         check_new_folder(out, force=force)
     say = None if as_json else (lambda line: typer.echo(line, err=True))
     res = run_mavlink_bench(model, env_seeds=eval_env_seeds(seed_list, episodes), rate_hz=mavlink_rate,
-                            threads=threads, progress=say)
+                            threads=threads, stepping=stepping, progress=say)
     command = "ldvrl-bench bench mavlink " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else \
         "ldvrl-bench bench mavlink"
     record = result_record("bench-mavlink", res, config={"model": str(model), "episodes": episodes,
                                                          "seeds": seed_list, "rate_hz": mavlink_rate,
-                                                         "threads": threads, "command": command}, seed=seed_list[0])
+                                                         "threads": threads, "stepping": stepping,
+                                                         "command": command}, seed=seed_list[0])
     if out is not None:
         write_outputs(out, record)
     if as_json:

@@ -43,3 +43,8 @@ def test_a_rate_px4_would_drop_or_the_sink_never_sends_is_refused():
     for rate in ("2", "50.5"):
         line = one_line_error(runner.invoke(app, ["bench", "mavlink", "--mavlink-rate", rate]))
         assert f"--mavlink-rate {float(rate)!r} Hz is out of range" in line and "2 < rate <= 50" in line
+
+
+def test_an_unknown_stepping_is_refused_naming_both():
+    line = one_line_error(runner.invoke(app, ["bench", "mavlink", "--stepping", "fast"]))
+    assert line == "error: --stepping must be one of lockstep, realtime, got 'fast'"
