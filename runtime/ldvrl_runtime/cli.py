@@ -55,7 +55,8 @@ def shipped_or_given(path: Path, folder: str) -> Path:
 
 
 def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int], *, detector: str = "seg",
-                 detector_input: str | None = None, topics: dict[str, str | None] | None = None) -> tuple[Any, str]:
+                 detector_input: str | None = None, topics: dict[str, str | None] | None = None,
+                 mavlink: str | None = None) -> tuple[Any, str]:
     """(the Source, where outcomes come from: "closed_loop", "recording" or "none" for live / unlabelled
     streams). Real sensors (bags, videos, image folders, cameras) go through THE dispatch of
     ``ldvrl_runtime.io.sensor.open_sensor_source``; then recordings; then the installed source names."""
@@ -79,8 +80,9 @@ def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int
                              f"{policy.spec.to_dict()}")
         return rec, "recording"
     factory = source_factory(source)
-    return factory(spec=policy.spec, speeds=policy.speeds, episodes=episodes or SIM_EPISODES, seeds=seeds), \
-        "closed_loop"
+    # `mavlink`: the sink's link, so a source that plays the vehicle (sim-mavlink) listens on its other end
+    return factory(spec=policy.spec, speeds=policy.speeds, episodes=episodes or SIM_EPISODES, seeds=seeds,
+                   mavlink=mavlink), "closed_loop"
 
 
 def _mavlink_options(sink: str, connection: str, rate_hz: float, wait_s: float, request_mode: str | None,
@@ -249,7 +251,8 @@ def run(
         input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
     src, outcomes_from = _open_source(source, policy, episodes, seed_list, detector=detector,
                                       detector_input=detector_input,
-                                      topics={"depth": depth_topic, "rgb": rgb_topic})
+                                      topics={"depth": depth_topic, "rgb": rgb_topic},
+                                      mavlink=mavlink if sink == "mavlink" else None)
     tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds,
                       faults=FaultPolicy(lost_hover_after=lost_hover_after))
     n_total = getattr(src, "n_episodes", None) or len(getattr(src, "env_seeds", [])) or None

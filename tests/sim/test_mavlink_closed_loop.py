@@ -164,3 +164,26 @@ def test_realtime_stepping_flies_the_newest_set_point_every_action_duration(poli
     assert records[0]["length"] == len(src.flown) == src.vehicle.counts["offboard_steps"] + \
         src.vehicle.counts["hold_steps"]
     assert wall >= records[0]["length"] * 0.5  # the env waits for the wall clock, not for the set-point
+
+
+def test_ldvrl_run_flies_sim_mavlink_on_a_non_default_link():
+    """`ldvrl-run --mavlink udpout:...:PORT` must reach the sim vehicle on that port: the source listens on the
+    sink's other end (the CLI passes the connection to the source factory)."""
+    import json
+    import socket
+
+    from typer.testing import CliRunner
+
+    from ldvrl_runtime.cli import app
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # free now; the vehicle binds it next (a race only with another binder)
+    res = CliRunner().invoke(app, ["--model", "weights/dqn.onnx", "--source", "sim-mavlink", "--sink", "mavlink",
+                                   "--mavlink", f"udpout:127.0.0.1:{port}", "--request-mode", "offboard",
+                                   "--episodes", "1", "--seeds", "0", "--json", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout[res.stdout.index("{"):])
+    # evaluation seed 0, episode 0 (env seed 1): the shipped DQN succeeds in 50 decisions in-process
+    # (docs/results/mavlink-t1/mavlink.json: in_process outcomes[0] "success", lengths[0] 50)
+    assert out["episodes"] == 1 and out["success_rate"] == 1.0 and out["decisions"] == 50
