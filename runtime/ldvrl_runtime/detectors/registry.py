@@ -344,6 +344,8 @@ class YoloFiles:
         if self.source == "seeded":
             return f"seeded untrained (seed {self.seed}: boxes meaningless, for timing)"
         p = self.model_path
+        if self.from_onnx is not None:  # OpenCV on the darknet weights regenerated into the cache
+            return f"trained {p} (regenerated from {self.from_onnx.parent.name}/{self.from_onnx.name})"
         shown = p if p is None or self.source == "given" else Path(p.parent.name) / p.name
         return f"{self.source} {shown}"
 

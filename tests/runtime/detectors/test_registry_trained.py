@@ -126,6 +126,7 @@ def test_opencv_runs_a_shipped_trained_onnx_through_its_regenerated_darknet_weig
     regenerated = tmp_path / "cache" / "yolo" / "yolov4-tiny-target-rgb.weights"
     assert (files.source, files.weights, files.cfg, files.from_onnx) == (
         "trained", regenerated, weights / "yolov4-tiny-target-rgb.cfg", onnx)
+    assert files.label() == f"trained {regenerated} (regenerated from weights/yolov4-tiny-target-rgb.onnx)"
     with pytest.raises(FileNotFoundError, match=r"create them with `ldvrl-bench darknet-detector --onnx "
                                                 r".*weights/yolov4-tiny-target-rgb\.onnx`"):
         build_detector("yolov4-tiny", opts)
