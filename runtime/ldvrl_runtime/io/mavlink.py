@@ -87,6 +87,12 @@ def sigterm_as_exit() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+#: Seconds of set-point streaming before a mode request: PX4's guide asks for the stream "for more than a second"
+#: before OFFBOARD is engaged; 1.5 s keeps a margin over that (exactly 1.0 s was refused about half the time by
+#: a vehicle that counts the second itself).
+PRESTREAM_S = 1.5
+
+
 class MavlinkSink(Sink):
     """Streams the tracker's commands as body-frame velocity set-points (module docstring).
 
@@ -244,7 +250,7 @@ class MavlinkSink(Sink):
         except ValueError as exc:
             raise CommandFailure(str(exc)) from None
         want = wire.MODE_REQUESTS[request][1]
-        time.sleep(max(0.0, self._stream_start + 1.0 - time.monotonic()))  # PX4: stream for > 1 s first
+        time.sleep(max(0.0, self._stream_start + PRESTREAM_S - time.monotonic()))
         with self._lock:
             self._outbox.append((wire.MAV_CMD_DO_SET_MODE, params))
             self._event("mode_requested", mode=want)
