@@ -39,7 +39,8 @@ def _version(value: bool) -> None:
 
     typer.echo(f"ldvrl_runtime {ldvrl_runtime.__version__}")
     typer.echo(f"numpy {np.__version__}, opencv {cv2.__version__}, onnxruntime {ort.__version__}")
-    typer.echo(f"sources: {', '.join(source_names()) or 'none installed'} (and recording files)")
+    typer.echo(f"sources: {', '.join(source_names()) or 'none installed'} (and files: recordings .npz, "
+               "ROS 2 bags .mcap/.db3, videos, image folders; camera:N)")
     raise typer.Exit()
 
 

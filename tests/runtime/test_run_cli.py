@@ -134,7 +134,10 @@ def test_bad_options_are_one_line_errors(files):
 def test_version_lists_the_libraries_and_sources():
     res = run("--version")
     assert res.exit_code == 0
-    assert res.stdout.startswith("ldvrl_runtime ") and "onnxruntime" in res.stdout and "sources:" in res.stdout
+    assert res.stdout.startswith("ldvrl_runtime ") and "onnxruntime" in res.stdout
+    sources = next(line for line in res.stdout.splitlines() if line.startswith("sources: "))
+    # both entry points of this package, then the file kinds the dispatch reads
+    assert sources.startswith("sources: sim, sim-mavlink (and files: recordings .npz, ROS 2 bags .mcap/.db3,")
 
 
 def test_parse_seeds():
