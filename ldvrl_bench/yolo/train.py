@@ -445,3 +445,30 @@ def evaluate_onnx(path: str | os.PathLike[str], cfg: DetectorTrainConfig, split:
     m = coco_eval.evaluate_detector(det, data)
     return {"map50": m["map50"], "map50_95": m["map50_95"], "split": split, "input_kind": cfg.input_kind,
             "n_images": m["n_images"], "file": str(path), "evaluator": "ldvrl_bench.yolo.coco_eval (pycocotools)"}
+
+
+def train_step_ms_per_image(input_kind: str = "rgb", precision: str = "bf16", channels_last: bool = True,
+                            batch: int = 32, repeats: int = 6, width: int = DEFAULT_SIZE[0],
+                            height: int = DEFAULT_SIZE[1]) -> float:
+    """Median ms per image of one forward + backward + AdamW step of the trained YOLOv4-tiny (random input,
+    a squared-output stand-in loss), on the current torch threads: the budget number of docs/detectors.md.
+
+    The first two steps (allocation, oneDNN kernel choice) are not counted.
+    """
+    anchors = np.array([[8, 8], [14, 8], [11, 11], [15, 12], [21, 13], [34, 22]], dtype=float)
+    model = build_model(trained_cfg_text(anchors, CHANNELS[input_kind], 1, width, height), 0)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    model = model.to(memory_format=fmt)  # type: ignore[call-overload]
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=True)
+    x = torch.rand(batch, CHANNELS[input_kind], height, width).contiguous(memory_format=fmt)
+    times = []
+    for _ in range(repeats + 2):
+        t0 = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            outs = model(x)
+        loss = sum(o.float().square().mean() for o in outs)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()  # type: ignore[union-attr]
+        opt.step()
+        times.append((time.perf_counter() - t0) * 1000.0 / batch)
+    return float(np.median(times[2:]))

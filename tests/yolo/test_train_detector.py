@@ -8,6 +8,7 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -156,3 +157,11 @@ def test_config_round_trips_through_json(tiny):
     assert DetectorTrainConfig.from_dict(json.loads(json.dumps(asdict(cfg)))) == cfg
     with pytest.raises(ValueError, match="bogus"):
         DetectorTrainConfig.from_dict({"bogus": 1})
+
+
+def test_step_timing_runs_both_precisions():
+    from ldvrl_bench.yolo.train import train_step_ms_per_image
+
+    for precision in ("fp32", "bf16"):
+        ms = train_step_ms_per_image("depth", precision, batch=2, repeats=1, width=64, height=64)
+        assert ms > 0 and np.isfinite(ms)

@@ -59,7 +59,7 @@ def test_shipped_detector_agrees_across_backends(tmp_path, shipped_sample, kind)
     weights = darknet_from_onnx(onnx_path, tmp_path / "w.weights")
     cfg, _ = conv_params_from_onnx(onnx_path)
     assert cfg.text == cfg_path.read_text(encoding="utf-8")  # the shipped cfg is the one inside the ONNX
-    frames = shipped_sample.frames(kind)
+    frames = shipped_sample.frames(kind)[::3]  # 32 of the 96 consecutive frames: enough, and 3x faster
     compared = _compare(_three(onnx_path, cfg_path, weights, conf=0.25), frames)
     assert compared >= len(frames) // 2  # a trained detector finds the target in most sample frames
 
