@@ -13,7 +13,7 @@ def train_detector(
     data: Path = typer.Option(..., "--data", help="Detection dataset folder (`ldvrl-bench dataset detect --out`)."),
     out: Path = typer.Option(..., "--out", help="Run folder, e.g. runs/NAME (never overwritten without --resume)."),
     input_kind: str = typer.Option("rgb", "--input", help="Network input: rgb or depth frames."),
-    epochs: int = typer.Option(20, min=1, help="Passes over the train split."),
+    epochs: int = typer.Option(15, min=1, help="Passes over the train split (15: the shipped detectors)."),
     batch: int = typer.Option(32, min=1, help="Images per optimiser step."),
     lr: float = typer.Option(2e-3, min=0.0, help="AdamW peak learning rate (warm-up, then cosine)."),
     seed: int = typer.Option(0, min=0, help="Seed of the initial weights, anchors, shuffles and augmentation."),
@@ -22,12 +22,33 @@ def train_detector(
     checkpoint_every: int = typer.Option(50, min=0, help="Also checkpoint every N batches within an epoch."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    arch: str = typer.Option("yolov4-tiny", "--arch", help="yolov4-tiny (ours, darknet cfg), or yolo11n / yolov8n "
+                                                           "(Ultralytics; needs the ultralytics extra)."),
 ) -> None:
     """Train YOLOv4-tiny (1 class, k-means anchors) on a detection dataset; export .weights + ONNX.
 
     Writes RUN/{config.json, model.cfg, checkpoint.pt, log.csv, tb/, model.weights, model.onnx,
     summary.json}. With --resume the run's own config.json is used (the other options are ignored).
+    --arch yolo11n|yolov8n trains Ultralytics' nano model instead (its own recipe; --precision,
+    --checkpoint-every and --progress do not apply), offline, on the same split: RUN/{config.json,
+    dataset.yaml, ultralytics/, model.onnx, summary.json} (docs/detectors.md, "Which detector to pick").
     """
+    from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
+
+    if arch in ULTRALYTICS_ARCHS:
+        from ldvrl_bench.yolo.data import read_manifest
+        from ldvrl_bench.yolo.ultralytics_train import UltralyticsTrainConfig, train_ultralytics
+
+        ucfg = UltralyticsTrainConfig(data=str(data), arch=arch, input_kind=input_kind, epochs=epochs, batch=batch,
+                                      lr=lr, seed=seed, train_limit=train_limit)
+        if not resume:
+            read_manifest(data)  # a bad --data fails before --out is created
+        res = train_ultralytics(ucfg, out, resume=resume)
+        typer.echo(f"{out}: {res['epochs']} epochs in {res['train_seconds']:.0f} s; model.onnx written "
+                   f"(score it: ldvrl-bench eval-detector --weights {out}/model.onnx --data {data})")
+        return
+    if arch != "yolov4-tiny":
+        raise ValueError(f"--arch {arch!r}: choose yolov4-tiny, {', '.join(ULTRALYTICS_ARCHS)}")
     from ldvrl_bench.yolo.train import DetectorTrainConfig
     from ldvrl_bench.yolo.train import train_detector as run_training
 
@@ -59,6 +80,19 @@ def ship_detector(
 
     if not (run / "config.json").is_file():
         raise ValueError(f"--run {run} is not a detector training run (no config.json)")
+    from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
+
+    run_config = json.loads((run / "config.json").read_text(encoding="utf-8"))
+    if isinstance(run_config, dict) and run_config.get("arch") in ULTRALYTICS_ARCHS:  # train-detector --arch yolo11n
+        from ldvrl_bench.yolo.ultralytics_train import evaluate_ultralytics_onnx, ship_ultralytics
+
+        wd = weights_dir if weights_dir is not None else paths.weights_dir()
+        shipped = ship_ultralytics(run, name, wd)
+        ev = evaluate_ultralytics_onnx(shipped["onnx"], data if data is not None else run_config["data"], split)
+        ship_ultralytics(run, name, wd, evaluation=ev)
+        typer.echo(f"{shipped['onnx']}: {split} mAP@0.5 {ev['map50']:.3f}, mAP@0.5:0.95 {ev['map50_95']:.3f} "
+                   f"({ev['evaluator']})")
+        return
     cfg = DetectorTrainConfig.from_dict(json.loads((run / "config.json").read_text(encoding="utf-8")))
     wd = weights_dir if weights_dir is not None else paths.weights_dir()
     files = ship(run, name, wd)

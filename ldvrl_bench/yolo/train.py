@@ -73,7 +73,7 @@ class DetectorTrainConfig:
     """the dataset folder (``ldvrl-bench dataset detect --out DIR``)"""
     input_kind: str = "rgb"
     """which frames the network reads: "rgb" or "depth" """
-    epochs: int = 20
+    epochs: int = 15
     """passes over the train split"""
     batch: int = 32
     """images per optimiser step"""
