@@ -45,7 +45,7 @@ import torch
 from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
 from ldvrl_bench.bench.floor import count_flops, decision_floor, machine_rates, weight_bytes
 from ldvrl_runtime.actions import ActionSpeeds
-from ldvrl_runtime.detectors.registry import YOLO_BACKENDS, get_detector
+from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS, YOLO_BACKENDS, get_detector
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.timing import StageTimer, TimingResult, time_callable
 
@@ -82,6 +82,8 @@ PIPELINES: dict[str, Pipeline] = {p.name: p for p in (
     Pipeline("conventional", "rgb", "yolov4", "lstm", "RGB, YOLOv4 box, LSTM"),
     Pipeline("proposed-lstm", "depth", "seg", "lstm", "proposed with the LSTM encoder"),
     Pipeline("proposed-rgb", "rgb", "seg", "stack", "proposed with RGB frames"),
+    Pipeline("alternative-yolo11n", "depth", "yolo11n", "stack",
+             "depth, YOLO11n box (trained Ultralytics ONNX on RGB), frame stack"),
 )}
 
 
@@ -194,6 +196,8 @@ def build_detector(row: PipelineRow, target_id: int, threads: int, seed: int = 0
     get_detector(p.detector)  # an unknown name fails here, naming the registered ones
     if p.detector == "seg":
         return build_registered("seg", DetectorOptions(target_id=target_id))
+    if p.detector in ULTRALYTICS_ARCHS:  # the shipped trained model (no seeded variant), RGB frames
+        return build_registered(p.detector, DetectorOptions(input_kind="rgb", size=YOLO_SIZE, threads=threads))
     from ldvrl_bench.yolo.files import ensure_model
 
     ensure_model(p.detector, 1, p.frames, seed=seed, onnx=row.detector_backend == "ort")

@@ -73,7 +73,21 @@ def model_detector(weights: Path, cfg: Path | None, input_kind: str | None, size
     opts = DetectorOptions(input_kind=reads, backend=backend, size=size, threads=threads, conf_threshold=conf,
                            onnx=str(weights) if backend == "ort" else None, cfg=None if cfg is None else str(cfg),
                            weights=str(weights) if backend == "opencv" else None, max_depth_m=max_depth_m)
-    return build_detector("yolov4-tiny", opts)
+    family = ultralytics_arch(weights) if backend == "ort" else None
+    return build_detector(family or "yolov4-tiny", opts)
+
+
+def ultralytics_arch(onnx_path: Path) -> str | None:
+    """The registry name of an Ultralytics ONNX export (its ``ldvrl.arch`` metadata, else ``yolo11n``: YOLOv8 and
+    YOLO11 exports decode alike), or None for any other ONNX file (a darknet YOLO export)."""
+    from ldvrl_runtime.detectors.onnx_ultralytics import META_ARCH, is_ultralytics_metadata, onnx_metadata
+    from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
+
+    meta = onnx_metadata(onnx_path)
+    if not is_ultralytics_metadata(meta):
+        return None
+    arch = meta.get(META_ARCH)
+    return arch if arch in ULTRALYTICS_ARCHS else ULTRALYTICS_ARCHS[0]
 
 
 def eval_detector(

@@ -24,7 +24,9 @@ def test_the_matrix_holds_every_pipeline_backend_and_detector_backend():
         "alternative [ort det=opencv]", "alternative [torch det=opencv]",
         "conventional [ort det=ort]", "conventional [torch det=ort]",
         "conventional [ort det=opencv]", "conventional [torch det=opencv]",
-        "proposed-lstm [ort]", "proposed-lstm [torch]", "proposed-rgb [ort]", "proposed-rgb [torch]"]
+        "proposed-lstm [ort]", "proposed-lstm [torch]", "proposed-rgb [ort]", "proposed-rgb [torch]",
+        # Ultralytics' YOLO11n runs on ORT only (a trained ONNX): one detector backend, even with opencv asked for
+        "alternative-yolo11n [ort det=ort]", "alternative-yolo11n [torch det=ort]"]
     conv = pb.PIPELINES["conventional"]
     assert (conv.frames, conv.detector, conv.encoder) == ("rgb", "yolov4", "lstm")
     prop = pb.PIPELINES["proposed"]
@@ -94,4 +96,4 @@ def test_cli_bad_selection_is_one_line():
     r = CliRunner().invoke(app, ["bench", "pipeline", "--pipelines", "proposed,fast"])
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == ["error: unknown pipeline 'fast'; valid: proposed, alternative, "
-                                             "conventional, proposed-lstm, proposed-rgb"]
+                                             "conventional, proposed-lstm, proposed-rgb, alternative-yolo11n"]

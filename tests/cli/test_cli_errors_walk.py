@@ -86,6 +86,8 @@ OPTION_GROUP_CASES: list[tuple[str, list[str], str]] = [
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--detector", "yolov4-tiny", "--detector-input", "thermal"],
      "thermal"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", "camera:x"], "camera:x"),  # sensor sources
+    ("ldvrl-bench train-detector", ["--data", "out", "--out", "out/run", "--arch", "yolov9n"], "yolov9n"),
+    ("ldvrl-bench detect", ["--method", "yolo11n", "--input", "depth"], "--input depth"),  # Ultralytics: rgb only
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", f"{MISSING}.mcap"], f"{MISSING}.mcap"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--depth-topic", "/no/such/topic"], "/no/such/topic"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--sink", "mavlink", "--mavlink", "bogus"], "'bogus'"),  # mavlink

@@ -21,6 +21,7 @@ from ldvrl_runtime.detectors.base import Detector
 from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file
 from ldvrl_runtime.detectors.registry import (
     SHIPPED_CLASSES,
+    ULTRALYTICS_ARCHS,
     YOLO_BACKENDS,
     DetectorOptions,
     build_detector,
@@ -120,6 +121,14 @@ class DetectConfig:
             if given:
                 raise ValueError(f"{', '.join(given)}: YOLO-only option(s), but --method seg reads the "
                                  f"segmentation mask (use --method yolov4-tiny or yolov4)")
+        if self.method in ULTRALYTICS_ARCHS:  # a trained Ultralytics ONNX on ORT: no darknet files, RGB frames
+            bad = [f"{opt} {value}" for opt, value, ok in (
+                ("--input", self.input_kind, self.input_kind == "rgb"), ("--backend", self.backend,
+                                                                         self.backend == "ort"),
+                ("--cfg", self.cfg, self.cfg is None), ("--weights", self.weights, self.weights is None)) if not ok]
+            if bad:
+                raise ValueError(f"{', '.join(bad)}: --method {self.method} runs an Ultralytics ONNX on ort and "
+                                 f"reads rgb frames (pass --input rgb; --onnx FILE for another export)")
         check_net_size(*self.size)
 
     @property
@@ -211,4 +220,6 @@ def build_row_detector(cfg: DetectConfig, sample: FrameSample | None = None,
         if sample is None:
             raise ValueError("the seg detector needs the sample (for the target id)")
         return build_detector(cfg.method, cfg.detector_options(target_id=sample_target_id(sample)))
+    if cfg.method in ULTRALYTICS_ARCHS:  # the shipped trained export (or --onnx): nothing to generate
+        return build_detector(cfg.method, replace(cfg.detector_options(), onnx=cfg.onnx))
     return build_detector(cfg.method, cfg.detector_options(files=model_files_for(cfg, generated_dir)))

@@ -216,6 +216,9 @@ def _build_seg(options: DetectorOptions) -> Detector:
 
 #: The YOLO architectures the registry builds (a trained file's name starts with one of them).
 YOLO_ARCHS = ("yolov4-tiny", "yolov4")
+#: The Ultralytics architectures (anchor-free, ``onnx_ultralytics.OnnxUltralyticsDetector``): trained files only,
+#: from ``ldvrl-bench train-detector --arch yolo11n|yolov8n`` (no seeded variant: timing uses the trained file).
+ULTRALYTICS_ARCHS = ("yolo11n", "yolov8n")
 #: Where a YOLO detector's files come from (module docstring).
 MODEL_SOURCES = ("given", "trained", "seeded")
 _MODEL_SUFFIXES = {".onnx": "ort", ".weights": "opencv"}
@@ -245,8 +248,8 @@ class TrainedModel:
 def _arch_of(name: str, record: dict[str, Any]) -> str | None:
     arch = record.get("arch")
     if isinstance(arch, str):
-        return arch if arch in YOLO_ARCHS else None
-    matches = [a for a in YOLO_ARCHS if name.startswith(a + "-")]
+        return arch if arch in YOLO_ARCHS + ULTRALYTICS_ARCHS else None
+    matches = [a for a in YOLO_ARCHS + ULTRALYTICS_ARCHS if name.startswith(a + "-")]
     return max(matches, key=len) if matches else None  # yolov4-tiny-... is not a yolov4-...
 
 
@@ -386,6 +389,12 @@ def model_summary(name: str, options: DetectorOptions | None = None) -> str:
     entry = get_detector(name)
     opts = options or DetectorOptions()
     kind = entry.frame_kind(opts)
+    if name in ULTRALYTICS_ARCHS:
+        given = options is not None and options.onnx is not None
+        found = None if given else find_trained(name, kind, "ort")
+        label = (f"given {opts.onnx}" if given else "no trained file shipped" if found is None
+                 else f"trained {found.path.parent.name}/{found.path.name}")
+        return f"{name} ({kind}, ort): {label}"
     if name not in YOLO_ARCHS:
         return f"{name} ({kind})"
     return f"{name} ({kind}, {entry.backend(opts)}): {yolo_files(name, opts).label()}"
@@ -448,6 +457,30 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
     return build
 
 
+def _ultralytics_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
+    def build(options: DetectorOptions) -> Detector:
+        from ldvrl_runtime.detectors.onnx_ultralytics import OnnxUltralyticsDetector
+
+        path: Path | None = Path(options.onnx) if options.onnx is not None else None
+        if path is None:
+            found = find_trained(arch, InputKind.RGB.value, "ort")
+            if found is None:
+                raise FileNotFoundError(f"no trained {arch} in {paths.weights_dir()}; train and ship one with "
+                                        f"`ldvrl-bench train-detector --arch {arch} --data DIR --out runs/NAME` and "
+                                        f"`ldvrl-bench ship-detector --run runs/NAME --name {arch}-target-rgb`, "
+                                        f"or pass its ONNX file")
+            path = found.path
+        det = OnnxUltralyticsDetector(path, size=options.size, intra_op_threads=options.threads,
+                                      graph_optimization_level=options.graph_optimization_level,
+                                      allow_spinning=options.allow_spinning, conf_threshold=options.conf_threshold,
+                                      max_depth_m=options.max_depth_m)
+        if det.input_kind is not InputKind.RGB:
+            raise ValueError(f"{path} reads {det.input_kind.value} frames; the {arch} detector reads rgb")
+        return det
+
+    return build
+
+
 register(DetectorEntry("seg", (InputKind.SEGMENTATION.value,), ("numpy",), _build_seg,
                        "box of the target's pixels in the segmentation mask (the paper's proposed detector)"))
 register(DetectorEntry("yolov4-tiny", INPUT_KINDS, YOLO_BACKENDS, _yolo_builder("yolov4-tiny"),
@@ -456,3 +489,7 @@ register(DetectorEntry("yolov4-tiny", INPUT_KINDS, YOLO_BACKENDS, _yolo_builder(
 register(DetectorEntry("yolov4", INPUT_KINDS, YOLO_BACKENDS, _yolo_builder("yolov4"),
                        "YOLOv4 on depth or RGB frames (the shipped trained model when there is one, "
                        "else seeded untrained weights)"))
+for _arch, _title in (("yolo11n", "YOLO11n"), ("yolov8n", "YOLOv8n")):
+    register(DetectorEntry(_arch, (InputKind.RGB.value,), ("ort",), _ultralytics_builder(_arch),
+                           f"Ultralytics {_title} on RGB frames (ONNX Runtime; the shipped trained model, from "
+                           f"`train-detector --arch {_arch}`)"))
