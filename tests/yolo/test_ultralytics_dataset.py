@@ -118,3 +118,37 @@ def test_cli_without_the_extra_names_it_and_the_readme_command(tiny, tmp_path):
     assert lines == [f"error: --arch yolo11n / yolov8n needs the ultralytics extra (ultralytics is not importable "
                      f"here), in a venv of its own: {INSTALL_COMMAND}"]
     assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
+def test_eval_detector_scores_an_ultralytics_export_told_by_its_metadata(tmp_path):
+    import numpy as np
+    from ultralytics_onnx import META, constant_model
+
+    data = write_tiny_dataset(tmp_path / "one", {"train": 1, "val": 1, "test": 1})
+    (ann,) = json.loads((data / "annotations" / "test.json").read_text())["annotations"]  # frame 0 has a target
+    x, y, w, h = ann["bbox"]
+    # a constant output whose one box IS the ground truth: centre (x + w/2, y + h/2 + 12) in the 128x96 network
+    # (12 rows of letterbox padding on top), so both mAPs are exactly 1 - if it is decoded as an Ultralytics head
+    model = constant_model(tmp_path / "m.onnx", np.array([[[x + w / 2], [y + h / 2 + 12], [w], [h], [0.9]]]), META)
+    res = runner.invoke(app, ["eval-detector", "--weights", str(model), "--data", str(data), "--json", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output)
+    # 1.0 up to COCOeval's float sum of 101 interpolated precisions
+    assert (rec["map50"], rec["map50_95"]) == (pytest.approx(1.0, abs=1e-12), pytest.approx(1.0, abs=1e-12))
+    assert (rec["n_targets"], rec["backend"]) == (1, "ort")
+
+
+def test_detect_times_an_ultralytics_export_and_refuses_depth(tmp_path):
+    import numpy as np
+    from ultralytics_onnx import META, constant_model
+
+    model = constant_model(tmp_path / "m.onnx", np.array([[[64.0], [48.0], [20.0], [10.0], [0.9]]]), META)
+    res = runner.invoke(app, ["detect", "--method", "yolo11n", "--input", "rgb", "--onnx", str(model), "--threads", "1",
+                              "--warmup", "1", "--min-runs", "3", "--min-time", "0", "--max-runs", "3", "--json"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output)["results"]
+    assert (rec["label"], rec["n"], rec["detector"]["family"]) == ("yolo11n/rgb/ort/128x96/t1", 3, "ultralytics")
+    assert rec["detected_frames"] == rec["frames"]  # the constant box is inside every frame
+    bad = runner.invoke(app, ["detect", "--method", "yolo11n", "--backend", "opencv", "--input", "rgb"])
+    assert one_line_error(bad) == ("error: --backend opencv: --method yolo11n runs an Ultralytics ONNX on ort and "
+                                   "reads rgb frames (pass --input rgb; --onnx FILE for another export)")
