@@ -22,6 +22,9 @@ Frame-fault policy (:class:`FaultPolicy`; every case is counted in ``Tracker.fau
   longer gap makes the stack stale, so the buffer restarts from the new frame (``stale_reset``).
 * **No good frame for ``hover_after_periods`` periods** (or none yet) when a decision is due: the
   command is Hover (``no_frame_hover``), never a guess from old frames.
+* A decision whose newest good frame has **no image of the detector's kind** (an RGB detector on a
+  depth-only stream): no box, "target not visible" (``detector_channel_missing``, counted per decision), so
+  that a mis-wired pipeline shows in the report.
 * Detector failure on its input (wrong kind of image, ValueError): no box, "target not visible"
   (``detector_error``); the detector itself raising anything else (a broken model): Hover, counted as
   ``detector_error`` too; non-finite Q-values: Hover (``nonfinite_q``); the policy raising: Hover
@@ -51,8 +54,8 @@ from ldvrl_runtime.timing import StageTimer
 
 #: Fault counters of :attr:`Tracker.faults`, in the order of the module docstring.
 FAULTS = ("nonfinite_repaired", "nonfinite_rejected", "bad_shape", "bad_dtype", "missing_channel", "out_of_order",
-          "dropped_filled", "stale_reset", "no_frame_hover", "detector_error", "nonfinite_q", "policy_error",
-          "target_lost_hover")
+          "dropped_filled", "stale_reset", "no_frame_hover", "detector_channel_missing", "detector_error",
+          "nonfinite_q", "policy_error", "target_lost_hover")
 STAGES = ("detect", "preprocess", "infer", "total")
 
 
@@ -270,7 +273,8 @@ class Tracker:
         """The box (``NO_BOX`` when not visible or the input was refused); None when the detector broke."""
         if self.detector is None:
             raise ValueError("the tracker has no detector: give one, or reset(detector=...) at the episode start")
-        if self._detector_input is None:
+        if self._detector_input is None:  # the newest good frame has no image of the detector's kind
+            self.faults["detector_channel_missing"] += 1
             return NO_BOX.copy()
         try:
             return detection_to_box(self.detector.detect(self._detector_input))

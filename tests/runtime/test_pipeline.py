@@ -189,6 +189,17 @@ def test_a_detector_failure_means_no_box_not_a_crash():
     np.testing.assert_array_equal(pol.seen[-1][1], [-1, -1, -1, -1])
 
 
+def test_a_frame_without_the_detectors_image_means_no_box_and_is_counted():
+    tr, pol = make_tracker()
+    tr.push(Frame(timestamp_s=0.1, depth_m=np.full((H, W), 1.0, np.float32)))  # depth only: the seg detector is blind
+    d = tr.decide()
+    assert d.reason == "policy" and tr.faults["detector_channel_missing"] == 1 and tr.faults["detector_error"] == 0
+    np.testing.assert_array_equal(pol.seen[-1][1], [-1, -1, -1, -1])
+    tr.push(frame(0.2, 1.0))  # with the mask again: a box, and the counter stays
+    tr.decide()
+    assert tr.faults["detector_channel_missing"] == 1 and pol.seen[-1][1][0] >= 0
+
+
 def test_non_finite_q_values_command_hover():
     tr, _ = make_tracker(SpyPolicy([0, 0, np.nan, 0, 0, 0, 1, 0]))
     tr.push(frame(0.1, 1.0))
