@@ -16,12 +16,16 @@ ConfigT = TypeVar("ConfigT", bound="AgentConfig")
 
 
 def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
-    """``["a=1", "b=true", "c=[1,2]"]`` -> {"a": 1, "b": True, "c": [1, 2]} (JSON values, else strings)."""
+    """``["a=1", "b=true", "c=[1,2]", "d=null"]`` -> {"a": 1, "b": True, "c": [1, 2], "d": None} (JSON values,
+    else strings). ``None`` / ``none`` also mean null: ``--env-set world_seed=None`` is what a Python user types."""
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
             raise ValueError(f"{what} expects KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
+        if v.strip() in ("None", "none"):
+            out[k.strip()] = None
+            continue
         try:
             out[k.strip()] = json.loads(v)
         except json.JSONDecodeError:

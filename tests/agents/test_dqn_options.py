@@ -152,3 +152,10 @@ def test_each_option_still_learns_the_toy_credit_assignment_task(tmp_path, optio
     greedy = run_episodes(agent.policy(), ToyTrackingEnv(**env_kwargs), [eval_env_seed(0, i) for i in range(20)])
     assert np.mean([r["success"] for r in greedy]) >= 0.8
     assert np.mean([r["return"] for r in greedy]) >= 14.0
+
+
+def test_assignments_are_json_and_none_means_null():
+    from ldvrl_bench.cli.train import parse_assignments
+
+    got = parse_assignments(["a=1", "b=true", "c=[1,2]", "d=null", "e=None", "f=none", "g=random"], "--env-set")
+    assert got == {"a": 1, "b": True, "c": [1, 2], "d": None, "e": None, "f": None, "g": "random"}
