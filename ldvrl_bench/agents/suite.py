@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ldvrl_bench.sim.config import EnvConfig
 from ldvrl_runtime.seeds import eval_env_seeds
 
 __all__ = ["CONDITIONS", "SEED_SETS", "SUITES", "TRAINING_PRESETS", "Condition", "run_suite", "suite_conditions",
@@ -71,6 +72,15 @@ _CONDITION_LIST = (
 )
 #: Every condition by name, in table order.
 CONDITIONS: dict[str, Condition] = {c.name: c for c in _CONDITION_LIST}
+#: The suite's axes at their reference values: ``EnvConfig``'s defaults, the world the shipped model was trained
+#: in (world 0, path 8L, 1.5 m/s fixed, 40 obstacles 3 m off the path, no beams, no speed change). Every condition
+#: starts from these, then ``--env-set``, then its own overrides, whatever env the flown run was trained in:
+#: without them a domain-randomised run's "as-trained" would be its own randomised training distribution (new
+#: worlds, both paths, 1.0-2.5 m/s) and its "speed-1.0" a jittered 0.57-1.43 m/s, not comparable to anyone's.
+#: The run keeps its own camera, frame stack and action speeds (what its network was built for).
+SUITE_AXES = ("world_seed", "mirror_path", "target_speed_mps", "speed_jitter", "speed_change_step",
+              "speed_change_factor", "n_obstacles", "obstacle_clearance_m", "path_overhangs")
+REFERENCE_ENV: dict[str, Any] = {name: getattr(EnvConfig(), name) for name in SUITE_AXES}
 #: Named suites: their conditions and default episodes per condition.
 SUITES: dict[str, tuple[tuple[str, ...], int]] = {
     "generalisation": (tuple(CONDITIONS), 50),
@@ -135,7 +145,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         episodes: episodes per (policy, condition); default the suite's.
         split: "test" (report) or "validation" (select).
         env: env of the baselines (runs use their own).
-        env_overrides: ``--env-set`` fields applied under every condition's own overrides.
+        env_overrides: ``--env-set`` fields applied over ``REFERENCE_ENV`` and under every condition's own
+            overrides.
         n_boot: bootstrap resamples.
         out_dir: where finished cells are kept (``cells/*.json``, written atomically): a rerun with the
             same ``out_dir`` and configuration skips them, so an interrupted suite loses nothing.
@@ -169,8 +180,10 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     cells: list[dict[str, Any]] = []
     total = len(sources) * len(suite_conds)
     for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
+        overrides = {**REFERENCE_ENV, **base, **cond.env_overrides}
+        # the effective overrides are in the key: a cell flown under other rules is flown again, not kept
         key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
-               "env_overrides": base, "n_boot": n_boot}
+               "env_overrides": base, "condition_env": overrides, "n_boot": n_boot}
         cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
         if cell_file is not None and cell_file.is_file():
             done = json.loads(cell_file.read_text())
@@ -180,7 +193,6 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
                     print(f"[{k}/{total}] {label} / {cond.name}: done before, kept", file=stream, flush=True)
                 continue
         t0 = time.perf_counter()
-        overrides = {**base, **cond.env_overrides}
         res = evaluate([label] if kind == "run" else (), label if kind == "policy" else None, episodes=n_ep,
                        seeds=SEED_SETS[split], env=env, env_kwargs=overrides if kind == "policy" else None,
                        env_overrides=overrides if kind == "run" else None, wrappers=cond.wrappers,

@@ -33,6 +33,8 @@ def evaluate(
                                       "of each run's own env config and of the baseline's."),
     suite: str | None = typer.Option(None, help="Fly a named suite of conditions: generalisation or smoke."),
     split: str = typer.Option("test", help="With --suite: the seed set, test (report) or validation (select)."),
+    condition: list[str] = typer.Option([], "--condition", help="With --suite: fly only this condition "
+                                        "(repeatable, e.g. as-trained; default: all of the suite's)."),
     n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     detector: str | None = typer.Option(None, help="Fly a runtime detector's box instead of the env's segmentation "
@@ -66,8 +68,11 @@ def evaluate(
     if suite is not None:
         if detector is not None:
             raise ValueError("--detector does not apply with --suite: a suite condition names its own wrappers")
-        _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json)
+        _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json,
+                   condition or None)
         return
+    if condition:
+        raise ValueError("--condition only applies with --suite")
     if split != "test":
         raise ValueError("--split only applies with --suite")
     episodes = episodes or 20
@@ -177,13 +182,21 @@ def _attach_detector_stats(res: dict[str, Any], collected: list[Any]) -> None:
 
 
 def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | None, seeds: str, split: str,
-               env: str, overrides: dict[str, Any], out: Path | None, n_boot: int, as_json: bool) -> None:
+               env: str, overrides: dict[str, Any], out: Path | None, n_boot: int, as_json: bool,
+               only: list[str] | None = None) -> None:
     """``evaluate --suite``: every run and the baseline in every condition; the table, CSV and heat map."""
     from ldvrl_bench.agents.evaluation import POLICIES, apply_env_overrides, model_file_of
     from ldvrl_bench.agents.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
     from ldvrl_runtime.provenance import result_record
 
     conditions, default_episodes = suite_conditions(suite)
+    if only is not None:
+        from ldvrl_bench.agents.suite import CONDITIONS
+
+        unknown = [c for c in only if c not in CONDITIONS]
+        if unknown:
+            raise ValueError(f"--condition {unknown[0]!r} is no suite condition; choose from {', '.join(CONDITIONS)}")
+        conditions = [CONDITIONS[c] for c in only]
     if seeds != "0":
         raise ValueError(f"--seeds does not apply with --suite: its seeds are the --split sets {SEED_SETS}")
     if split not in SEED_SETS:
@@ -204,10 +217,10 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
                f"{list(SEED_SETS[split])}); Ctrl-C to stop{', rerun to resume' if out else ''}", err=True)
     res = run_suite(suite, runs=[str(r) for r in run], policies=[policy] if policy else [], episodes=n_ep,
                     split=split, env=env, env_overrides=overrides, n_boot=n_boot,
-                    out_dir=out, log=None)
+                    out_dir=out, log=None, conditions=only)
     config: dict[str, Any] = {"suite": suite, "runs": [str(r) for r in run], "policy": policy, "episodes": n_ep,
                               "split": split, "seeds": list(SEED_SETS[split]), "env": env,
-                              "env_overrides": overrides, "n_boot": n_boot}
+                              "env_overrides": overrides, "n_boot": n_boot, "conditions": only}
     record = result_record("evaluate-suite", res, config=config, seed=SEED_SETS[split][0])
     if out is not None:
         for p in write_report(res, out, record):

@@ -96,6 +96,47 @@ def test_env_overrides_apply_on_top_of_a_runs_own_config():
         env.close()
 
 
+def test_every_condition_starts_from_the_reference_world_whatever_the_run_trained_in(monkeypatch):
+    """A domain-randomised run's recorded env (new worlds, both paths, 1.75 +- 43% m/s) must not leak into the
+    conditions: as-trained is world 0 / 8L / 1.5 m/s fixed for every policy, and mirrored changes the path only."""
+    import ldvrl_bench.agents.evaluation as evaluation
+    from ldvrl_bench.agents.suite import REFERENCE_ENV, run_suite
+
+    # EnvConfig's defaults, written out by hand (docs/generalisation.md, "Conditions")
+    assert REFERENCE_ENV == {"world_seed": 0, "mirror_path": "never", "target_speed_mps": 1.5, "speed_jitter": 0.0,
+                             "speed_change_step": 0, "speed_change_factor": 1.0, "n_obstacles": 40,
+                             "obstacle_clearance_m": 3.0, "path_overhangs": 0}
+    calls: list[dict] = []
+
+    def fake_evaluate(runs, policy, *, env_overrides=None, env_kwargs=None, **kw):
+        calls.append(env_overrides if runs else env_kwargs)
+        pooled = {"success_rate": 1.0, "success_rate_ci95": [1.0, 1.0]}
+        return {"pooled": pooled, "episodes": []}
+
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    run_suite("generalisation", runs=["some-dr-run"], policies=["servo"], episodes=1, log=False,
+              env_overrides={"n_obstacles": 30}, conditions=["as-trained", "mirrored", "speed-1.0"])
+    calls = calls[:4]
+    as_trained, mirrored, slow, servo_as_trained = calls  # the run's three cells, then the servo's first
+    assert as_trained == {**REFERENCE_ENV, "n_obstacles": 30}  # --env-set goes over the reference world
+    assert mirrored == {**REFERENCE_ENV, "n_obstacles": 30, "mirror_path": "always"}
+    assert slow["target_speed_mps"] == 1.0 and slow["speed_jitter"] == 0.0 and slow["world_seed"] == 0
+    assert servo_as_trained == as_trained  # runs and baselines fly the same world
+
+
+def test_condition_picks_suite_cells_and_unknown_ones_are_refused(tmp_path):
+    res = runner.invoke(app, ["evaluate", "--suite", "smoke", "--policy", "servo", "--episodes", "1",
+                              "--n-boot", "100", "--condition", "as-trained", "--out", str(tmp_path / "s")])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((tmp_path / "s" / "suite.csv").open()))
+    assert [r["condition"] for r in rows] == ["as-trained"]
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--suite", "smoke", "--policy", "servo",
+                                             "--condition", "fast"]))
+    assert msg.startswith("error: --condition 'fast' is no suite condition; choose from as-trained, new-worlds")
+    msg = one_line_error(runner.invoke(app, ["evaluate", "--policy", "servo", "--condition", "as-trained"]))
+    assert msg == "error: --condition only applies with --suite"
+
+
 def _fake_result():
     def summary(succ, lo, hi):
         s = {"episodes": 4, "outcomes": {}}
