@@ -25,6 +25,9 @@ YOLO model files, in order of preference (``yolo_files`` says which one a build 
 
 The runtime never generates weights itself (that needs the toolkit); a missing file is a FileNotFoundError
 naming the command that makes it.
+
+Ultralytics' ``yolo11n`` / ``yolov8n`` (``onnx_ultralytics.OnnxUltralyticsDetector``, RGB, ORT) have no seeded
+variant: they run the given ``onnx`` or the shipped trained file (``train-detector --arch yolo11n``).
 """
 
 from __future__ import annotations
