@@ -156,6 +156,13 @@ def _verify_onnx(path: Path) -> dict[str, object]:
         return {"file": str(path), "kind": "yolo-onnx", "size": f"{det.net_w}x{det.net_h}",
                 "fixed_input_size": det.fixed_size, "classes": det.cfg.classes, "trained": det.trained,
                 "sha256": det.file_check["sha256"]}
+    from ldvrl_runtime.detectors.onnx_ultralytics import OnnxUltralyticsDetector, is_ultralytics_metadata
+
+    if is_ultralytics_metadata(dict(meta)):  # train-detector --arch yolo11n|yolov8n
+        udet = OnnxUltralyticsDetector(path)
+        return {"file": str(path), "kind": "ultralytics-onnx", "arch": udet.arch, "size": f"{udet.net_w}x{udet.net_h}",
+                "fixed_input_size": udet.fixed_size, "classes": udet.layout.classes, "trained": udet.trained,
+                "sha256": udet.file_check["sha256"]}
     if "ldvrl.format" in meta:
         from ldvrl_runtime.policy import OnnxPolicy
 

@@ -152,3 +152,16 @@ def test_detect_times_an_ultralytics_export_and_refuses_depth(tmp_path):
     bad = runner.invoke(app, ["detect", "--method", "yolo11n", "--backend", "opencv", "--input", "rgb"])
     assert one_line_error(bad) == ("error: --backend opencv: --method yolo11n runs an Ultralytics ONNX on ort and "
                                    "reads rgb frames (pass --input rgb; --onnx FILE for another export)")
+
+
+def test_weights_verify_knows_the_shipped_yolo11n():
+    root = Path(__file__).resolve().parents[2] / "weights"
+    shipped = root / "yolo11n-target-rgb.onnx"
+    if not shipped.is_file():
+        pytest.skip("no shipped yolo11n-target-rgb.onnx in this checkout")
+    res = runner.invoke(app, ["weights", "verify", str(shipped)])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    listed = json.loads((root / "manifest.json").read_text())["files"][shipped.name]["sha256"]
+    assert (info["kind"], info["arch"], info["trained"], info["classes"], info["sha256"]) == \
+        ("ultralytics-onnx", "yolo11n", True, 1, listed)
