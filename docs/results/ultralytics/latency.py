@@ -27,13 +27,16 @@ from ldvrl_runtime.timing import TimingResult, time_callable
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--yolo11n", default=None, help="default: the shipped weights/yolo11n-target-rgb.onnx")
-ap.add_argument("--opencv-onnx", action="append", default=[], metavar="WxH=PATH",
-                help="a fixed-size YOLO11n export per size for OpenCV DNN (it cannot import the dynamic-shape one)")
+ap.add_argument("--yolov8n", default=None, help="also time a YOLOv8n export (e.g. weights/yolov8n-target-rgb.onnx)")
+ap.add_argument("--opencv-onnx", action="append", default=[], metavar="[ARCH:]WxH=PATH",
+                help="a fixed-size export per size for OpenCV DNN (it cannot import the dynamic-shape one); ARCH "
+                     "yolo11n (default) or yolov8n")
 ap.add_argument("--rounds", type=int, default=5)
 ap.add_argument("--min-time", type=float, default=1.0, help="timed seconds per row per round")
 args = ap.parse_args()
 args.yolo11n = args.yolo11n or str(shipped_file("yolo11n-target-rgb.onnx"))
-fixed = dict(item.split("=", 1) for item in args.opencv_onnx)
+fixed = {(k if ":" in k else f"yolo11n:{k}"): v for k, v in (item.split("=", 1) for item in args.opencv_onnx)}
+ultra = {"yolo11n": args.yolo11n, **({"yolov8n": args.yolov8n} if args.yolov8n else {})}
 
 cv2.setNumThreads(1)
 frames = load_sample().frames("rgb")
@@ -54,22 +57,22 @@ def opencv_ultralytics(path: str, size: tuple[int, int]) -> OnnxUltralyticsDetec
 
 
 def build(arch: str, backend: str, size: tuple[int, int]):
-    if arch == "yolo11n":
+    if arch in ultra:
         if backend == "ort":
-            return build_detector("yolo11n", DetectorOptions(input_kind="rgb", onnx=args.yolo11n, size=size, threads=1))
-        return opencv_ultralytics(fixed.get(f"{size[0]}x{size[1]}", args.yolo11n), size)
+            return build_detector(arch, DetectorOptions(input_kind="rgb", onnx=ultra[arch], size=size, threads=1))
+        return opencv_ultralytics(fixed.get(f"{arch}:{size[0]}x{size[1]}", ultra[arch]), size)
     return build_detector("yolov4-tiny", DetectorOptions(input_kind="rgb", backend=backend, size=size, threads=1))
 
 
 rows, errors, diffs = {}, {}, {}
-for arch, backend, size in itertools.product(("yolov4-tiny", "yolo11n"), ("ort", "opencv"), ((128, 96), (416, 416))):
+for arch, backend, size in itertools.product(("yolov4-tiny", *ultra), ("ort", "opencv"), ((128, 96), (416, 416))):
     label = f"{arch}/{backend}/{size[0]}x{size[1]}"
     try:
         det = build(arch, backend, size)
         det.detect(frames[0])
         rows[label] = det
-        if arch == "yolo11n" and backend == "opencv":
-            ref = build("yolo11n", "ort", size).raw_outputs(frames[0])[0]
+        if arch in ultra and backend == "opencv":
+            ref = build(arch, "ort", size).raw_outputs(frames[0])[0]
             diffs[label] = float(np.abs(det.raw_outputs(frames[0])[0] - ref).max())
     except Exception as e:  # a backend that cannot load the file is a result too
         errors[label] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
