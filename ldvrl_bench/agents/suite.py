@@ -131,6 +131,21 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "x"
 
 
+def _flies_tracking_env(label: str, kind: str, env: str) -> bool:
+    """Whether a suite source flies the tracking env (the reference world applies) or another (the toy task)."""
+    from ldvrl_bench import ENV_ID
+    from ldvrl_bench.agents.envs import env_id
+
+    if kind == "policy":
+        return env_id(env) == ENV_ID
+    from ldvrl_bench.agents.evaluation import model_file_of
+    from ldvrl_bench.agents.model_io import load_model
+    from ldvrl_bench.agents.training import RunConfig
+
+    _, rec = load_model(model_file_of(label))
+    return env_id(RunConfig.from_dict(rec["run_config"]).env) == ENV_ID
+
+
 def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence[str] = (),
               episodes: int | None = None, split: str = "test", env: str = "uav",
               env_overrides: dict[str, Any] | None = None, n_boot: int = 10_000,
@@ -180,7 +195,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     cells: list[dict[str, Any]] = []
     total = len(sources) * len(suite_conds)
     for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
-        overrides = {**REFERENCE_ENV, **base, **cond.env_overrides}
+        reference = REFERENCE_ENV if _flies_tracking_env(label, kind, env) else {}  # the toy task has no axes
+        overrides = {**reference, **base, **cond.env_overrides}
         # the effective overrides are in the key: a cell flown under other rules is flown again, not kept
         key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
                "env_overrides": base, "condition_env": overrides, "n_boot": n_boot}

@@ -114,8 +114,9 @@ def test_every_condition_starts_from_the_reference_world_whatever_the_run_traine
         return {"pooled": pooled, "episodes": []}
 
     monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
-    run_suite("generalisation", runs=["some-dr-run"], policies=["servo"], episodes=1, log=False,
-              env_overrides={"n_obstacles": 30}, conditions=["as-trained", "mirrored", "speed-1.0"])
+    # the shipped model stands in for any tracking-env run: its recorded env never reaches the conditions
+    run_suite("generalisation", runs=[str(shipped_file("dqn-depth-stack.pt"))], policies=["servo"], episodes=1,
+              log=False, env_overrides={"n_obstacles": 30}, conditions=["as-trained", "mirrored", "speed-1.0"])
     calls = calls[:4]
     as_trained, mirrored, slow, servo_as_trained = calls  # the run's three cells, then the servo's first
     assert as_trained == {**REFERENCE_ENV, "n_obstacles": 30}  # --env-set goes over the reference world
