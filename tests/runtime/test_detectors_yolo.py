@@ -711,3 +711,11 @@ def test_to_frame_returns_float32_whatever_it_is_given():
     g = letterbox(128, 72, 256, 160)  # scale 2, pad_y 8 (as above)
     out = g.to_frame(np.array([[20.0, 18.0, 60.0, 58.0]], np.float64))
     assert out.dtype == np.float32 and out.tolist() == [[10.0, 5.0, 30.0, 25.0]]
+
+
+def test_nms_keeps_a_box_scoring_exactly_the_threshold_and_drops_one_just_below():
+    boxes = np.array([[0, 0, 10, 10], [50, 50, 60, 60], [100, 100, 110, 110]], np.float32)  # no overlaps
+    below = float(np.nextafter(np.float32(0.25), np.float32(0)))
+    scores = np.array([0.9, 0.25, below], np.float32)
+    # candidates keep score >= conf (head_candidates): 0.25 itself stays, the next float32 below does not
+    assert nms(boxes, scores, 0.25, 0.45).tolist() == [0, 1]

@@ -165,7 +165,10 @@ def nms(xyxy: np.ndarray, scores: np.ndarray, conf_threshold: float, nms_thresho
     xywh[:, :2] = xyxy[:, :2]
     xywh[:, 2:] = xyxy[:, 2:] - xyxy[:, :2]
     # The binding accepts (N, 4) / (N,) arrays directly; its stubs only declare sequences.
-    keep = cv2.dnn.NMSBoxes(xywh, scores.astype(np.float32), float(conf_threshold),  # type: ignore[arg-type]
+    # NMSBoxes keeps scores strictly ABOVE its threshold; ours keeps those at it too (as the candidate filter
+    # does), so hand it the next float32 below: a box scoring exactly conf_threshold survives both.
+    below = float(np.nextafter(np.float32(conf_threshold), np.float32(-np.inf)))
+    keep = cv2.dnn.NMSBoxes(xywh, scores.astype(np.float32), below,  # type: ignore[arg-type]
                             float(nms_threshold), top_k=int(top_k))
     return np.asarray(keep, dtype=np.int64).reshape(-1)
 
