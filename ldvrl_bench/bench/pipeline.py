@@ -373,7 +373,8 @@ def run_pipeline_bench(rows: Sequence[PipelineRow] | None = None, *, threads: in
                     prepared[k] = None
         results = [_row_result(prep, row, err) for prep, row, err in zip(prepared, rows, errors, strict=True)]
     out: dict[str, Any] = {"pipelines": results, "threads": threads, "timing": asdict(timing), "trained": False,
-                           "note": "Q-networks are seeded and untrained, and so are the YOLOv4 weights (the yolo11n row runs the shipped trained file): latency only, no tracking",
+                           "note": "Q-networks are seeded and untrained, and so are the YOLOv4 weights (the "
+                                   "yolo11n row runs the shipped trained file): latency only, no tracking",
                            "frames": {"sample": str(getattr(sample, "meta", {}).get("path", "sim_sample")),
                                       "n": len(sample)}}
     if floor:
