@@ -29,6 +29,11 @@ def main(connection: str) -> None:
 
 
 if __name__ == "__main__":
+    import signal
+
+    # A process started in the background by a non-interactive shell (CI scripts, `cmd &`) inherits SIGINT as
+    # ignored, and Python then installs no KeyboardInterrupt handler: restore it, so Ctrl-C is what the test sends.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         main(sys.argv[1])
     except KeyboardInterrupt:
