@@ -20,12 +20,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ldvrl_bench.data.detect import DATASET_FORMAT, SPLITS  # the writer defines the layout, once
 from ldvrl_runtime.detectors.base import InputKind
 from ldvrl_runtime.detectors.yolo import DEFAULT_PAD_VALUE, Letterbox, letterbox
 from ldvrl_runtime.frames import INPUT_KINDS
 
-DATASET_FORMAT = "ldvrl-detect-dataset v1"
-SPLITS = ("train", "val", "test")
 #: Normalised label coordinates may exceed [0, 1] by this much (float formatting), no more.
 LABEL_TOLERANCE = 1e-4
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ldvrl_bench.data.detect import SPLITS
 from ldvrl_runtime import paths
 from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.detectors.onnx_ultralytics import META_ARCH, META_DATASET_SHA, META_TRAINED
@@ -59,7 +60,6 @@ INSTALL_COMMAND = ("python -m venv ~/venv-ultra && ~/venv-ultra/bin/pip install 
                    "(README: Ultralytics detectors)")
 #: Ultralytics' run folder inside ours.
 ULTRA_DIR = "ultralytics"
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
