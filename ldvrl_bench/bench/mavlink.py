@@ -27,20 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ldvrl_runtime.io import NullSink
+from ldvrl_runtime.io import ActionLog
 from ldvrl_runtime.timing import TimingResult
-
-
-class _ActionLog(NullSink):
-    """The in-process run's commands, as action ids."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.actions: list[int | None] = []
-
-    def _write(self, command: Any, timestamp_s: float, kind: str, action: int | None) -> None:
-        if kind == "command":
-            self.actions.append(action)
 
 
 def _latency(samples_ms: Sequence[float]) -> dict[str, Any] | None:
@@ -95,7 +83,7 @@ def run_mavlink_bench(model: str | Path, *, env_seeds: Sequence[int], rate_hz: f
     say(f"in-process: {len(seeds)} episodes")
     t0 = time.perf_counter()
     ref = SimSource(seeds, policy.spec, policy.speeds)
-    log = _ActionLog()
+    log = ActionLog()
     ref_tracker = Tracker(None, policy, policy.spec, policy.speeds)
     ref_records = serve(ref, ref_tracker, log, detector_for=seg_for)
     ref_wall = time.perf_counter() - t0

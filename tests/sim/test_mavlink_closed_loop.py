@@ -20,22 +20,12 @@ from ldvrl_bench.sim.source import SimSource
 from ldvrl_runtime.actions import Action, ActionSpeeds
 from ldvrl_runtime.detectors import SegMaskDetector
 from ldvrl_runtime.frames import FrameSpec
-from ldvrl_runtime.io import ClosedLoopSource, EpisodeEnd, Frame, NullSink, make_sink, source_factory
+from ldvrl_runtime.io import ActionLog, ClosedLoopSource, EpisodeEnd, Frame, make_sink, source_factory
 from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
 from ldvrl_runtime.paths import shipped_file
 from ldvrl_runtime.pipeline import Tracker, serve
 from ldvrl_runtime.policy import OnnxPolicy
 from ldvrl_runtime.seeds import eval_env_seeds
-
-
-class ActionLog(NullSink):
-    def __init__(self) -> None:
-        super().__init__()
-        self.actions: list[int | None] = []
-
-    def _write(self, command, timestamp_s, kind, action) -> None:
-        if kind == "command":
-            self.actions.append(action)
 
 
 def seg_for(ev):

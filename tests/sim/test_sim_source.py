@@ -20,20 +20,10 @@ from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand  # noqa: E402
 from ldvrl_runtime.cli import app  # noqa: E402
 from ldvrl_runtime.detectors import SegMaskDetector  # noqa: E402
 from ldvrl_runtime.frames import FrameSpec  # noqa: E402
-from ldvrl_runtime.io import EpisodeEnd, EpisodeStart, Frame, NullSink, source_factory  # noqa: E402
+from ldvrl_runtime.io import ActionLog, EpisodeEnd, EpisodeStart, Frame, source_factory  # noqa: E402
 from ldvrl_runtime.pipeline import Tracker, serve  # noqa: E402
 from ldvrl_runtime.policy import OnnxPolicy  # noqa: E402
 from ldvrl_runtime.seeds import eval_env_seed  # noqa: E402
-
-
-class ActionLog(NullSink):
-    def __init__(self) -> None:
-        super().__init__()
-        self.actions: list[int | None] = []
-
-    def _write(self, command, timestamp_s, kind, action) -> None:
-        if kind == "command":
-            self.actions.append(action)
 
 
 def test_the_sim_source_is_registered_under_the_entry_point():

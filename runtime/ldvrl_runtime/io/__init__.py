@@ -22,10 +22,10 @@ from ldvrl_runtime.io.base import (
     Source,
 )
 from ldvrl_runtime.io.recording import RecordedSource, read_recording, write_recording
-from ldvrl_runtime.io.sinks import SINKS, JsonLinesSink, NullSink, PrintSink, make_sink
+from ldvrl_runtime.io.sinks import SINKS, ActionLog, JsonLinesSink, NullSink, PrintSink, make_sink
 
-__all__ = ["HOVER_COMMAND", "SINKS", "SOURCE_GROUP", "ClosedLoopSource", "EpisodeEnd", "EpisodeStart", "Event",
-           "Frame", "JsonLinesSink", "NullSink", "PrintSink", "RecordedSource", "Sink", "Source", "make_sink",
+__all__ = ["HOVER_COMMAND", "SINKS", "SOURCE_GROUP", "ActionLog", "ClosedLoopSource", "EpisodeEnd", "EpisodeStart",
+           "Event", "Frame", "JsonLinesSink", "NullSink", "PrintSink", "RecordedSource", "Sink", "Source", "make_sink",
            "read_recording", "source_factory", "source_names", "write_recording"]
 
 #: Entry-point group of source factories: ``name = "package.module:factory"``.

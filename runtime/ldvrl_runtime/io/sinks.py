@@ -34,6 +34,19 @@ class NullSink(Sink):
         pass
 
 
+class ActionLog(NullSink):
+    """Keeps the action id of every new command (not repeats or failsafes): two loops compared decision by
+    decision (``bench mavlink``, the closed-loop tests)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.actions: list[int | None] = []
+
+    def _write(self, command: VelocityCommand, timestamp_s: float, kind: str, action: int | None) -> None:
+        if kind == "command":
+            self.actions.append(action)
+
+
 class PrintSink(Sink):
     """One readable line per command on ``stream`` (stdout by default).
 
