@@ -32,7 +32,7 @@ import numpy as np
 import onnxruntime as ort
 
 from ldvrl_runtime.detectors.base import Detection
-from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
+from ldvrl_runtime.detectors.onnx_yolo import has_fixed_size, input_size, open_detector_session
 from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
 from ldvrl_runtime.detectors.yolo import YoloDetector, nms
 from ldvrl_runtime.detectors.yolo_layout import YoloLayout
@@ -121,13 +121,10 @@ class OnnxUltralyticsDetector(YoloDetector):
                  graph_optimization_level: str = "all", allow_spinning: bool = True,
                  max_depth_m: float = DEFAULT_MAX_DEPTH_M, pad_value: float | None = None) -> None:
         p = Path(onnx_path)
-        check_not_pointer(p, "an ONNX model", MAKE_COMMAND)
-        if not p.is_file():
-            raise FileNotFoundError(f"ONNX model not found: {p}; train and export one with `{MAKE_COMMAND}`")
-        opts = session_options(intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads,
-                               graph_optimization_level=graph_optimization_level, allow_spinning=allow_spinning)
-        self.file_check = verify_model_file(p, MAKE_COMMAND)
-        session = open_session(p, opts)
+        session, self.file_check = open_detector_session(
+            p, MAKE_COMMAND, f"train and export one with `{MAKE_COMMAND}`", intra_op_threads=intra_op_threads,
+            inter_op_threads=inter_op_threads, graph_optimization_level=graph_optimization_level,
+            allow_spinning=allow_spinning)
         meta = dict(session.get_modelmeta().custom_metadata_map)
         if not is_ultralytics_metadata(meta):
             raise ValueError(f"{p} is not an Ultralytics detection export (no 'task: detect' / 'names' metadata); "
@@ -141,13 +138,7 @@ class OnnxUltralyticsDetector(YoloDetector):
         channels = inp.shape[1]
         if not isinstance(channels, int):
             raise ValueError(f"{p}: the input's channel count is not fixed ({channels!r})")
-        fixed_h, fixed_w = inp.shape[2], inp.shape[3]
-        is_fixed = isinstance(fixed_h, int) and isinstance(fixed_w, int)
-        if size is None:
-            size = (int(fixed_w), int(fixed_h)) if is_fixed else (128, 96)
-        elif is_fixed and (int(size[0]), int(size[1])) != (fixed_w, fixed_h):
-            raise ValueError(f"{p} has a fixed input size {fixed_w}x{fixed_h}; requested {size[0]}x{size[1]} "
-                             f"(export with dynamic=True for any size)")
+        size = input_size(p, inp, size, "export with dynamic=True for any size") or (128, 96)
         n_classes = len(self.class_names)
         rows = outputs[0].shape[1] if len(outputs[0].shape) == 3 else None
         if isinstance(rows, int) and rows != 4 + n_classes:
@@ -162,7 +153,7 @@ class OnnxUltralyticsDetector(YoloDetector):
         self.session = session
         self.input_name = inp.name
         self.output_names = [outputs[0].name]
-        self.fixed_size = is_fixed
+        self.fixed_size = has_fixed_size(inp)
         self.arch = meta.get(META_ARCH)
         self.intra_op_threads, self.inter_op_threads = intra_op_threads, inter_op_threads
         self.graph_optimization_level, self.allow_spinning = graph_optimization_level, bool(allow_spinning)

@@ -26,6 +26,37 @@ META_TRAINED = "ldvrl.trained"
 META_WEIGHTS_SHA = "ldvrl.weights_sha256"
 
 
+def open_detector_session(p: Path, hint: str, remedy: str, *, intra_op_threads: int, inter_op_threads: int,
+                          graph_optimization_level: str, allow_spinning: bool) -> tuple[ort.InferenceSession, Any]:
+    """THE opening of a detector's ONNX file: the pointer check, a missing file named with ``remedy``, the
+    sha256 / manifest check (``verify_model_file``), then the session. Returns (session, the file check)."""
+    check_not_pointer(p, "an ONNX model", hint)
+    if not p.is_file():
+        raise FileNotFoundError(f"ONNX model not found: {p}; {remedy}")
+    opts = session_options(intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads,
+                           graph_optimization_level=graph_optimization_level, allow_spinning=allow_spinning)
+    file_check = verify_model_file(p, hint)
+    return open_session(p, opts), file_check
+
+
+def has_fixed_size(inp: Any) -> bool:
+    """Whether an ONNX input's height and width are fixed numbers (not dynamic axes)."""
+    return isinstance(inp.shape[2], int) and isinstance(inp.shape[3], int)
+
+
+def input_size(p: Path, inp: Any, size: tuple[int, int] | None, remedy: str) -> tuple[int, int] | None:
+    """The network input size: ``size`` if given (refused when the export fixes another), else the export's
+    fixed size, else None (the caller's default)."""
+    fixed_h, fixed_w = inp.shape[2], inp.shape[3]
+    if not has_fixed_size(inp):
+        return size
+    if size is None:
+        return int(fixed_w), int(fixed_h)
+    if (int(size[0]), int(size[1])) != (fixed_w, fixed_h):
+        raise ValueError(f"{p} has a fixed input size {fixed_w}x{fixed_h}; requested {size[0]}x{size[1]} ({remedy})")
+    return size
+
+
 class OnnxYoloDetector(YoloDetector):
     """YOLOv4 / YOLOv4-tiny on ONNX Runtime (CPU execution provider).
 
@@ -57,26 +88,16 @@ class OnnxYoloDetector(YoloDetector):
                  pad_value: float | None = None) -> None:
         p = Path(onnx_path)
         hint = regenerate_command("onnx", path=p)
-        check_not_pointer(p, "an ONNX model", hint)
-        if not p.is_file():
-            raise FileNotFoundError(f"ONNX model not found: {p}; export it with `{hint}`")
-        opts = session_options(intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads,
-                               graph_optimization_level=graph_optimization_level, allow_spinning=allow_spinning)
-        self.file_check = verify_model_file(p, hint)
-        session = open_session(p, opts)
+        session, self.file_check = open_detector_session(
+            p, hint, f"export it with `{hint}`", intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads,
+            graph_optimization_level=graph_optimization_level, allow_spinning=allow_spinning)
         meta = session.get_modelmeta().custom_metadata_map
         if META_CFG not in meta:
             raise ValueError(f"{p} has no {META_CFG!r} metadata: it was not exported by ldvrl-bench "
                              f"(`{hint}`)")
         cfg = DarknetCfg(meta[META_CFG], source=f"{p}[{META_CFG}]")
         inp = session.get_inputs()[0]
-        fixed_h, fixed_w = inp.shape[2], inp.shape[3]
-        is_fixed = isinstance(fixed_h, int) and isinstance(fixed_w, int)
-        if size is None and is_fixed:
-            size = (int(fixed_w), int(fixed_h))
-        elif size is not None and is_fixed and (int(size[0]), int(size[1])) != (fixed_w, fixed_h):
-            raise ValueError(f"{p} has a fixed input size {fixed_w}x{fixed_h}; requested "
-                             f"{size[0]}x{size[1]} (export with --dynamic-size for any size)")
+        size = input_size(p, inp, size, "export with --dynamic-size for any size")
         self.cfg = cfg
         layout = cfg.layout() if size is None else cfg.layout(int(size[0]), int(size[1]))
         super().__init__(layout, size=size, conf_threshold=conf_threshold, nms_threshold=nms_threshold,
@@ -89,7 +110,7 @@ class OnnxYoloDetector(YoloDetector):
         self.output_names = [o.name for o in session.get_outputs()]
         if len(self.output_names) != len(cfg.yolo_heads):
             raise ValueError(f"{p}: {len(self.output_names)} outputs for {len(cfg.yolo_heads)} YOLO heads")
-        self.fixed_size = is_fixed
+        self.fixed_size = has_fixed_size(inp)
         self.intra_op_threads, self.inter_op_threads = intra_op_threads, inter_op_threads
         self.graph_optimization_level, self.allow_spinning = graph_optimization_level, bool(allow_spinning)
         self.trained = meta.get(META_TRAINED) == "true"
