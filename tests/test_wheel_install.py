@@ -134,3 +134,21 @@ def test_ldvrl_run_serves_the_shipped_onnx_on_the_shipped_recording_and_the_sim(
     out = json.loads(res.stdout[res.stdout.index("{"):])
     assert out["episodes"] == 1 and 0.0 <= out["success_rate"] <= 1.0
     assert list(installed["outside"].iterdir()) == []
+
+
+def test_the_installed_runtime_flies_the_shipped_trained_yolo_and_lists_the_mavlink_source(installed):
+    """What issues 11-13 added to the install: the trained YOLOv4-tiny among the shipped weights (chosen over the
+    seeded one from outside the checkout) and the ``sim-mavlink`` entry point."""
+    env = _env(installed)
+    info = json.loads(_run([str(installed["bin"] / "ldvrl-bench"), "weights", "shipped", "--json"],
+                           installed["outside"], env).stdout)
+    if "yolov4-tiny-target-rgb.onnx" not in info["files"]:
+        pytest.skip("the trained YOLOv4-tiny is not shipped in this tree")
+    run = str(installed["bin"] / "ldvrl-run")
+    version = _run([run, "--version"], installed["outside"], env).stdout
+    assert "sources: sim, sim-mavlink " in version
+    res = _run([run, "--model", info["files"]["dqn.onnx"], "--detector", "yolov4-tiny", "--detector-input", "rgb",
+                "--episodes", "1", "--sink", "null", "--json", "--no-progress"], installed["outside"], env)
+    out = json.loads(res.stdout[res.stdout.index("{"):])
+    assert out["config"]["detector_model"] == "yolov4-tiny (rgb, ort): trained weights/yolov4-tiny-target-rgb.onnx"
+    assert out["episodes"] == 1 and list(installed["outside"].iterdir()) == []
