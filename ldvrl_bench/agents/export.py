@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ldvrl_bench.agents.model_io import shipped_evaluation
 from ldvrl_bench.agents.networks import QNetwork
 from ldvrl_runtime.actions import ActionSpeeds
 from ldvrl_runtime.detectors.model_files import DIR_MANIFEST_NAME, sha256_file, sidecar_path, update_dir_manifest
@@ -420,6 +421,9 @@ def export_model(run_or_pt: str | os.PathLike[str], out: str | os.PathLike[str],
     results = {"onnx": str(dst), "sha256": digest, "bytes": dst.stat().st_size, "source": str(loaded.source),
                "source_sha256": loaded.source_sha256, "opset": OPSET, "exporter": "torch.onnx.export(dynamo=False)",
                "precision": precision, "metadata": meta, "parity": check}
+    evaluation = shipped_evaluation(Path(loaded.source), loaded.source_sha256)
+    if evaluation is not None:  # what the source model was measured to do (its ship-agent sidecar)
+        results["evaluation"] = evaluation
     side = sidecar_path(dst)
     record = result_record("export-onnx", results, config={"run": str(run_or_pt), "tolerance": tolerance,
                                                             "precision": precision, "min_agreement": min_agreement,

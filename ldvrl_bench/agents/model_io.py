@@ -112,9 +112,14 @@ def load_model(path: str | os.PathLike[str]) -> tuple[Agent, dict[str, Any]]:
     return agent, rec
 
 
-def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str) -> dict[str, Any]:
+def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
+               evaluation: dict[str, Any] | None = None) -> dict[str, Any]:
     """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
     ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
+
+    Args:
+        evaluation: what the model was measured to do (e.g. :func:`ldvrl_bench.agents.suite.policy_evaluation`),
+            kept in ``NAME.json`` under ``evaluation``; ``ldvrl-bench export`` copies it into the ONNX sidecar.
 
     Raises:
         ValueError: if the run has no model/config or ``name`` is not a plain file stem.
@@ -134,6 +139,27 @@ def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[s
     summary = run / "summary.json"
     record = {"source_run": str(run), "config": json.loads(cfg.read_text(encoding="utf-8")),
               "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
+    if evaluation is not None:  # tied to these exact bytes: export copies it only for a model of this sha256
+        from ldvrl_runtime.detectors.model_files import sha256_file
+
+        record["model_sha256"] = sha256_file(dst_model)
+        record["evaluation"] = evaluation
     write_json_atomic(dst_cfg, record)
     manifest = json.loads(update_dir_manifest(wd, [dst_model.name, dst_cfg.name]).read_text(encoding="utf-8"))
     return {p.name: manifest["files"][p.name] for p in (dst_model, dst_cfg)}
+
+
+def shipped_evaluation(model_file: Path, model_sha256: str) -> dict[str, Any] | None:
+    """The ``evaluation`` that :func:`ship_model` recorded beside ``model_file`` (``NAME.json``), if that
+    sidecar says it was measured on a file of ``model_sha256``; else None."""
+    side = model_file.with_suffix(".json")
+    if model_file.suffix != ".pt" or not side.is_file():
+        return None
+    try:
+        record = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(record, dict) or record.get("model_sha256") != model_sha256:
+        return None
+    ev = record.get("evaluation")
+    return ev if isinstance(ev, dict) else None

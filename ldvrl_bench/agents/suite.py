@@ -317,3 +317,50 @@ def write_report(result: dict[str, Any], out_dir: Path, record: dict[str, Any]) 
     suite_heatmap(result, paths[2])
     write_json_atomic(paths[3], record)
     return paths
+
+
+#: The metrics of a cell kept in a shipped model's sidecar (mean and 95% CI each).
+EVALUATION_METRICS = ("success_rate", "mean_length", "mean_return", "collision_rate", "lost_rate")
+
+
+def policy_evaluation(suite_json: Path, policy: str) -> dict[str, Any]:
+    """One policy's suite result in the compact form a shipped model's sidecar keeps (``ship-agent``).
+
+    Args:
+        suite_json: a ``suite.json`` written by ``ldvrl-bench evaluate --suite``.
+        policy: the policy's label in it (a run's path as given to ``--run``, or a baseline name).
+
+    Returns:
+        {"kind": "suite", "suite", "split", "seeds", "episodes", "source" (the file and its sha256),
+        "conditions": {NAME: {METRIC: value, METRIC_ci95: [lo, hi], "episodes"}}, and "baselines": the
+        other policies' success per condition, flown on the same episodes}.
+
+    Raises:
+        ValueError: the file is not a suite result, or ``policy`` is not one of its policies.
+    """
+    from ldvrl_runtime.detectors.model_files import sha256_file
+    from ldvrl_runtime.provenance import read_json_key
+
+    res = read_json_key(suite_json, "results", "suite result")
+    if not isinstance(res, dict) or not isinstance(res.get("cells"), list) or "suite" not in res:
+        raise ValueError(f"{suite_json} is not a suite result (ldvrl-bench evaluate --suite NAME --out DIR)")
+    policies = [str(p) for p in res.get("policies", [])]
+    if policy not in policies:
+        raise ValueError(f"policy {policy!r} is not in {suite_json}: it holds {policies}")
+
+    def compact(summary: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {"episodes": int(summary["episodes"])}
+        for m in EVALUATION_METRICS:
+            out[m] = summary[m]
+            out[f"{m}_ci95"] = list(summary[f"{m}_ci95"])
+        return out
+
+    conditions = {c["condition"]: compact(c["summary"]) for c in res["cells"] if c["policy"] == policy}
+    baselines: dict[str, dict[str, float]] = {}
+    for c in res["cells"]:
+        if c["policy"] != policy:
+            baselines.setdefault(str(c["policy"]), {})[c["condition"]] = c["summary"]["success_rate"]
+    return {"kind": "suite", "suite": res["suite"], "split": res["split"], "seeds": list(res["seeds"]),
+            "episodes": int(res["episodes"]), "policy": policy,
+            "source": {"file": str(suite_json), "sha256": sha256_file(suite_json)},
+            "conditions": conditions, "baselines": baselines}

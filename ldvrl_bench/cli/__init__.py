@@ -12,7 +12,7 @@ from ldvrl_bench.cli.detector_eval import eval_detector
 from ldvrl_bench.cli.detector_train import darknet_detector, ship_detector, train_detector
 from ldvrl_bench.cli.env import env_app
 from ldvrl_bench.cli.evaluate import evaluate
-from ldvrl_bench.cli.export import export
+from ldvrl_bench.cli.export import export, ship_agent
 from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
 from ldvrl_bench.cli.train import train
@@ -34,6 +34,7 @@ app.command("darknet-detector")(darknet_detector)
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("export")(export)
+app.command("ship-agent")(ship_agent)
 app.command("plot")(plot)
 app.command("models")(models)
 

@@ -67,6 +67,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench models": (["--encoder", "gru"], "gru"),
     "ldvrl-bench plot": ([MISSING, "--out", "out/figs"], MISSING),
     "ldvrl-bench ship-detector": (["--run", MISSING, "--name", "x"], MISSING),
+    "ldvrl-bench ship-agent": (["--run", MISSING], MISSING),
     "ldvrl-bench train": (["--out", "out/run", "--algo", "ppo"], "ppo"),
     "ldvrl-bench train-detector": (["--data", MISSING, "--out", "out/run"], MISSING),
     "ldvrl-bench weights cfgs": (["--out", EXISTING], EXISTING),  # a file where a folder is asked for
