@@ -1,7 +1,8 @@
 """Training curves of the paper's Figs. 8-11: average episode length and return per epoch (episode).
 
-Runs are grouped by their exact configuration (algo, input, every agent setting; labelled by preset,
-encoder and input, plus a short hash when two groups share a label); each curve is the mean over the group's seeds of
+Runs are grouped by their exact configuration (algo, input, every agent setting, the env config and its
+wrappers; labelled by preset, encoder, input and a reward other than ours, plus a short hash when two
+groups share a label); each curve is the mean over the group's seeds of
 the per-run moving average (``window`` episodes, the paper's "average" per epoch), drawn beside each
 seed's own curve (thin lines) with a 95% band over seeds: the percentile bootstrap of the mean over
 seeds (resampling whole seeds), which, unlike a Student-t band over 3 seeds, never leaves the range
@@ -52,7 +53,10 @@ def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     return {
         "dir": str(d), "algo": run["algo"], "seed": run["seed"], "preset": agent.get("preset", "?"),
         "encoder": agent["network"]["encoder"], "input": run["input_kind"],
-        "config_key": json.dumps({"algo": run["algo"], "input": run["input_kind"], "agent": agent}, sort_keys=True),
+        # the env is part of the setting: a domain-randomised or other-reward run is not a seed of a default one
+        "config_key": json.dumps({"algo": run["algo"], "input": run["input_kind"], "agent": agent,
+                                  "env": cfg.get("env"), "wrappers": run.get("wrappers")}, sort_keys=True),
+        "reward": ((cfg.get("env") or {}).get("reward") or {}).get("variant", "ldvrl"),
         "length": np.array([float(r["length"]) for r in rows]),
         "return": np.array([float(r["return"]) for r in rows]),
         "success": np.array([float(r["success"]) for r in rows]),
@@ -60,7 +64,8 @@ def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def group_label(run: dict[str, Any]) -> str:
-    return f"{run['algo'].upper()} ({run['preset']}, {run['encoder']}, {run['input']})"
+    reward = "" if run["reward"] == "ldvrl" else f", reward {run['reward']}"
+    return f"{run['algo'].upper()} ({run['preset']}, {run['encoder']}, {run['input']}{reward})"
 
 
 def band(curves: list[np.ndarray], n_boot: int = 2_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -70,10 +70,12 @@ def test_evaluate_trained_runs_pools_and_reports_per_run(tmp_path):
         evaluate([tmp_path / "missing"])
 
 
-def _fake_run(d, algo, seed, lengths):
+def _fake_run(d, algo, seed, lengths, env=None):
     d.mkdir(parents=True)
     cfg = {"run": {"algo": algo, "seed": seed, "input_kind": "depth"},
            "agent": {"preset": "paper", "network": {"encoder": "stack"}}}
+    if env is not None:
+        cfg["env"] = env
     (d / "config.json").write_text(json.dumps({"config": cfg}))
     with open(d / "episodes.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["episode", "length", "return", "success"])
@@ -101,6 +103,21 @@ def test_plot_writes_figs_8_to_11_with_a_band_over_seeds(tmp_path):
     assert (tmp_path / "plots" / "curves_summary.md").read_text().count("|") > 10
     with pytest.raises(ValueError, match="not a training run"):
         plot_runs([tmp_path / "nope"], tmp_path / "plots")
+
+
+def test_plot_groups_runs_of_another_env_apart(tmp_path):
+    """Same agent settings, another reward or world: another curve, not more seeds of the same one."""
+    lengths = np.full(20, 30)
+    envs = {"a0": {"reward": {"variant": "ldvrl"}}, "a1": {"reward": {"variant": "ldvrl"}},
+            "b0": {"reward": {"variant": "paper-normalised"}},
+            "c0": {"reward": {"variant": "ldvrl"}, "world_seed": None}}
+    for name, env in envs.items():
+        _fake_run(tmp_path / name, "dqn", int(name[1]), lengths, env=env)
+    res = plot_runs([tmp_path / n for n in envs], tmp_path / "plots", window=5)
+    by_label = {g["group"]: g["seeds"] for g in res["groups"]}
+    assert len(by_label) == 3 and sorted(by_label.values()) == [1, 1, 2]
+    assert by_label["DQN (paper, stack, depth, reward paper-normalised)"] == 1
+    assert sum(label.startswith("DQN (paper, stack, depth) #") for label in by_label) == 2
 
 
 def test_curve_helpers():
