@@ -13,8 +13,6 @@ written with matplotlib's Agg backend, plus ``curves_summary.csv`` / ``.md`` tab
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 import os
 from collections import defaultdict
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_bench.agents.training import distinct_labels, run_setting
 from ldvrl_runtime.fileio import atomic_open, write_text_atomic
 from ldvrl_runtime.provenance import read_json_key
 
@@ -50,13 +49,12 @@ def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
         raise ValueError(f"run {d} has no finished episodes in {csv_p}")
     run = cfg["run"]
     agent = cfg["agent"]
+    key, label = run_setting(cfg)
     return {
         "dir": str(d), "algo": run["algo"], "seed": run["seed"], "preset": agent.get("preset", "?"),
         "encoder": agent["network"]["encoder"], "input": run["input_kind"],
         # the env is part of the setting: a domain-randomised or other-reward run is not a seed of a default one
-        "config_key": json.dumps({"algo": run["algo"], "input": run["input_kind"], "agent": agent,
-                                  "env": cfg.get("env"), "wrappers": run.get("wrappers")}, sort_keys=True),
-        "reward": ((cfg.get("env") or {}).get("reward") or {}).get("variant", "ldvrl"),
+        "config_key": key, "label": label,
         "length": np.array([float(r["length"]) for r in rows]),
         "return": np.array([float(r["return"]) for r in rows]),
         "success": np.array([float(r["success"]) for r in rows]),
@@ -64,8 +62,7 @@ def load_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def group_label(run: dict[str, Any]) -> str:
-    reward = "" if run["reward"] == "ldvrl" else f", reward {run['reward']}"
-    return f"{run['algo'].upper()} ({run['preset']}, {run['encoder']}, {run['input']}{reward})"
+    return str(run["label"])
 
 
 def band(curves: list[np.ndarray], n_boot: int = 2_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,12 +108,8 @@ def plot_runs(run_dirs: list[str | os.PathLike[str]], out_dir: str | os.PathLike
     by_config: dict[str, list[dict[str, Any]]] = defaultdict(list)  # seeds of one exact configuration
     for r in runs:
         by_config[r["config_key"]].append(r)
-    labels = [group_label(m[0]) for m in by_config.values()]
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for (key, members), label in zip(by_config.items(), labels, strict=True):
-        if labels.count(label) > 1:  # same preset name, different settings: tell them apart
-            label = f"{label} #{hashlib.sha256(key.encode()).hexdigest()[:6]}"
-        groups[label] = members
+    labels = distinct_labels([(key, group_label(m[0])) for key, m in by_config.items()])
+    groups: dict[str, list[dict[str, Any]]] = dict(zip(labels, by_config.values(), strict=True))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[str] = []

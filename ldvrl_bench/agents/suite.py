@@ -227,7 +227,56 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     return {"suite": suite, "split": split, "episodes": n_ep, "seeds": list(SEED_SETS[split]),
             "conditions": [{"name": c.name, "description": c.description, "env_overrides": c.env_overrides,
                             "wrappers": [list(w) for w in c.wrappers]} for c in suite_conds],
-            "policies": [s for s, _ in sources], "env_overrides": base, "cells": cells}
+            "policies": [s for s, _ in sources], "env_overrides": base, "cells": cells,
+            "pooled": pool_seeds(cells, {label: setting for label, kind in sources if kind == "run"
+                                         if (setting := _setting_of(label)) is not None}, n_boot)}
+
+
+def _setting_of(run: str) -> tuple[str, str] | None:
+    """(key, label) of a run directory's setting (``training.run_setting``); None for a bare model file."""
+    from ldvrl_bench.agents.training import run_setting
+    from ldvrl_runtime.provenance import read_json_key
+
+    cfg = Path(run) / "config.json"
+    return run_setting(read_json_key(cfg, "config", "run config")) if cfg.is_file() else None
+
+
+def pool_seeds(cells: list[dict[str, Any]], settings: dict[str, tuple[str, str]],
+               n_boot: int = 10_000) -> list[dict[str, Any]]:
+    """Per condition, the cells of runs that are seeds of one setting (two or more runs with one
+    ``run_setting`` key), their episodes pooled.
+
+    The CI resamples the pooled episodes, so it does not hold the spread between seeds; each row keeps
+    every run's own success rate beside it (``per_run_success``) to show that spread.
+
+    Args:
+        cells: the suite's cells ({"policy", "condition", "summary", "episodes"}).
+        settings: policy label -> (setting key, setting label), for the runs that have one.
+        n_boot: bootstrap resamples.
+
+    Returns:
+        [{"setting", "runs", "condition", "summary", "per_run_success"}], settings in first-seen order.
+    """
+    from ldvrl_bench.agents.evaluation import summarize
+    from ldvrl_bench.agents.training import distinct_labels
+
+    members: dict[str, list[str]] = {}
+    for policy, (key, _) in settings.items():
+        members.setdefault(key, []).append(policy)
+    groups = {k: runs for k, runs in members.items() if len(runs) > 1}
+    label_of = dict(zip(groups, distinct_labels([(k, settings[runs[0]][1]) for k, runs in groups.items()]),
+                        strict=True))
+    rows = []
+    for key, runs in groups.items():
+        conds = list(dict.fromkeys(c["condition"] for c in cells if c["policy"] in runs))
+        for cond in conds:
+            mine = [c for r in runs for c in cells if c["policy"] == r and c["condition"] == cond]
+            if len(mine) < len(runs):  # a seed not flown in this condition: no pooled figure for it
+                continue
+            rows.append({"setting": label_of[key], "runs": runs, "condition": cond,
+                         "summary": summarize([e for c in mine for e in c["episodes"]], n_boot=n_boot),
+                         "per_run_success": [c["summary"]["success_rate"] for c in mine]})
+    return rows
 
 
 #: Columns of the suite table: (header, summary metric).
@@ -246,9 +295,11 @@ def suite_csv(result: dict[str, Any]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["policy", "condition", "episodes", *(f"{m}{s}" for _, m in TABLE_METRICS
                                                      for s in ("", "_ci_lo", "_ci_hi"))])
-    for c in result["cells"]:
+    rows = [(c["policy"], c) for c in result["cells"]]
+    rows += [(f"seeds pooled: {p['setting']}", p) for p in result.get("pooled", [])]
+    for policy, c in rows:
         s = c["summary"]
-        w.writerow([c["policy"], c["condition"], s["episodes"],
+        w.writerow([policy, c["condition"], s["episodes"],
                     *(f"{v:.4f}" for _, m in TABLE_METRICS for v in (s[m], *s[f"{m}_ci95"]))])
     return buf.getvalue()
 
@@ -264,6 +315,23 @@ def suite_markdown(result: dict[str, Any]) -> str:
     for n in names:
         lines.append(f"| {n} | " + " | ".join(_ci(by[(p, n)], "success_rate", 2) if (p, n) in by else "-"
                                                 for p in pols) + " |")
+    pooled = result.get("pooled", [])
+    settings = list(dict.fromkeys(p["setting"] for p in pooled))
+    if settings:
+        pby = {(p["setting"], p["condition"]): p for p in pooled}
+        lines += ["", "Success rate, seeds pooled (runs of one setting that differ only in their seed): all their "
+                  "episodes, 95% bootstrap CI over episodes (it does not hold the spread between seeds: each run's "
+                  "own rate follows in parentheses):", "",
+                  "| condition | " + " | ".join(f"{s} ({len(next(p for p in pooled if p['setting'] == s)['runs'])} "
+                                               "runs)" for s in settings) + " |",
+                  "|---|" + "---|" * len(settings)]
+        for n in names:
+            cells = []
+            for st in settings:
+                p = pby.get((st, n))
+                cells.append("-" if p is None else _ci(p["summary"], "success_rate", 2) + " ("
+                             + ", ".join(f"{v:.2f}" for v in p["per_run_success"]) + ")")
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
     for p in pols:
         lines += ["", f"`{p}`:", "", "| condition | " + " | ".join(h for h, _ in TABLE_METRICS) + " |",
                   "|---|" + "---|" * len(TABLE_METRICS)]

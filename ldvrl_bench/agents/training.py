@@ -23,6 +23,7 @@ Algorithms are reached through the :class:`ldvrl_bench.agents.protocol.Agent` pr
 from __future__ import annotations
 
 import csv
+import json
 import os
 import time
 from collections.abc import Callable
@@ -132,6 +133,31 @@ def saved_configs(saved: dict[str, Any]) -> tuple[RunConfig, AgentConfig]:
     """The RunConfig and agent config of a run record (as read by :func:`read_run_record`)."""
     rc = RunConfig.from_dict(saved["run"])
     return rc, agent_config_from_dict(rc.algo, saved["agent"])
+
+
+def run_setting(config: dict[str, Any]) -> tuple[str, str]:
+    """(key, label) of a run's setting, from its ``config.json`` ``config``: everything that makes it this
+    experiment (algo, input, every agent setting, the env config and its wrappers) and nothing that only
+    makes it this seed; runs with equal keys are seeds of one setting (``plot`` averages them, the suite
+    pools them). The label names preset, encoder, input and a reward other than ours; two settings can
+    share a label (e.g. the default env and a domain-randomised one), so tell them apart by key."""
+    run, agent = config["run"], config["agent"]
+    env = config.get("env") or {}
+    key = json.dumps({"algo": run["algo"], "input": run["input_kind"], "agent": agent, "env": config.get("env"),
+                      "wrappers": run.get("wrappers")}, sort_keys=True)
+    reward = (env.get("reward") or {}).get("variant", "ldvrl")
+    extra = "" if reward == "ldvrl" else f", reward {reward}"
+    label = (f"{str(run['algo']).upper()} ({agent.get('preset', '?')}, {agent['network']['encoder']}, "
+             f"{run['input_kind']}{extra})")
+    return key, label
+
+
+def distinct_labels(settings: list[tuple[str, str]]) -> list[str]:
+    """The labels of (key, label) settings, a short hash of the key added where two keys share a label."""
+    import hashlib
+
+    return [f"{lab} #{hashlib.sha256(key.encode()).hexdigest()[:6]}"
+            if len({k for k, lb in settings if lb == lab}) > 1 else lab for key, lab in settings]
 
 
 def is_run_directory(path: Path) -> bool:

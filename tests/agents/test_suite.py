@@ -16,6 +16,7 @@ from ldvrl_bench.agents.suite import (
     SEED_SETS,
     SELECTION_SEEDS,
     SUITES,
+    pool_seeds,
     suite_conditions,
     suite_csv,
     suite_env_seeds,
@@ -161,6 +162,50 @@ def test_markdown_and_csv_tables_are_exact():
     assert len(rows) == 3 and rows[1]["condition"] == "box-noise"
     assert (rows[1]["success_rate"], rows[1]["success_rate_ci_lo"], rows[1]["success_rate_ci_hi"]) == \
         ("0.7500", "0.2500", "1.0000")
+
+
+def _episodes(outcomes: str) -> list[dict]:
+    """Episode records from a string of outcomes: s(uccess), c(ollision), l(ost)."""
+    names = {"s": "success", "c": "collision", "l": "lost"}
+    return [{"length": 50 if o == "s" else 10, "return": 1.0, "success": o == "s", "collision": o == "c",
+             "lost": o == "l", "outcome": names[o]} for o in outcomes]
+
+
+def test_seeds_of_one_setting_are_pooled_per_condition():
+    cells = [{"policy": "runs/a-s0", "condition": "as-trained", "episodes": _episodes("ssss"),
+              "summary": {"success_rate": 1.0}},
+             {"policy": "runs/a-s1", "condition": "as-trained", "episodes": _episodes("sslc"),
+              "summary": {"success_rate": 0.5}},
+             {"policy": "runs/a-s0", "condition": "mirrored", "episodes": _episodes("ssss"),
+              "summary": {"success_rate": 1.0}},  # a-s1 not flown mirrored: no pooled mirrored row
+             {"policy": "runs/b-s0", "condition": "as-trained", "episodes": _episodes("llll"),
+              "summary": {"success_rate": 0.0}}]
+    stack = "DQN (tuned, stack, depth)"
+    settings = {"runs/a-s0": ("key-a", stack), "runs/a-s1": ("key-a", stack),
+                "runs/b-s0": ("key-b", "DQN (tuned, lstm, depth)")}  # b has one seed: nothing to pool
+    rows = pool_seeds(cells, settings, n_boot=200)
+    assert len(rows) == 1
+    row = rows[0]
+    assert (row["setting"], row["runs"], row["condition"]) == ("DQN (tuned, stack, depth)", ["runs/a-s0", "runs/a-s1"],
+                                                              "as-trained")
+    assert row["per_run_success"] == [1.0, 0.5]
+    s = row["summary"]
+    assert s["episodes"] == 8 and s["success_rate"] == 0.75 and s["outcomes"] == {"success": 6, "lost": 1,
+                                                                                  "collision": 1}
+    # two settings with one label (e.g. default env vs domain-random) keep apart by a hash of their key
+    twin = {**settings, "runs/b-s0": ("key-b", "DQN (tuned, stack, depth)"),
+            "runs/b-s1": ("key-b", "DQN (tuned, stack, depth)")}
+    cells_b = [*cells, {"policy": "runs/b-s1", "condition": "as-trained", "episodes": _episodes("ssss"),
+                        "summary": {"success_rate": 1.0}}]
+    labels = [r["setting"] for r in pool_seeds(cells_b, twin, n_boot=200)]
+    assert len(labels) == 2 and len(set(labels)) == 2 and all(la.startswith("DQN (tuned, stack, depth) #")
+                                                             for la in labels)
+    res = {**_fake_result(), "pooled": rows}
+    md = suite_markdown(res)
+    assert "| as-trained | 0.75 [" in md and "(1.00, 0.50) |" in md and "DQN (tuned, stack, depth) (2 runs)" in md
+    assert "| box-noise | - |" in md
+    csv_rows = list(csv.DictReader(io.StringIO(suite_csv(res))))
+    assert csv_rows[-1]["policy"] == "seeds pooled: DQN (tuned, stack, depth)" and csv_rows[-1]["episodes"] == "8"
 
 
 def test_suite_through_the_cli_writes_tables_and_resumes(tmp_path):
