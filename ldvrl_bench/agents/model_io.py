@@ -113,11 +113,14 @@ def load_model(path: str | os.PathLike[str]) -> tuple[Agent, dict[str, Any]]:
 
 
 def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
-               evaluation: dict[str, Any] | None = None) -> dict[str, Any]:
+               evaluation: dict[str, Any] | None = None,
+               model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
     ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
 
     Args:
+        model_file: ship this model of the run instead of its final ``model.pt`` (a policy snapshot,
+            ``snapshots/model-EPISODE.pt``, chosen on validation seeds); it must lie inside the run.
         evaluation: what the model was measured to do (e.g. :func:`ldvrl_bench.agents.suite.policy_evaluation`),
             kept in ``NAME.json`` under ``evaluation``; ``ldvrl-bench export`` copies it into the ONNX sidecar.
 
@@ -127,7 +130,9 @@ def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[s
     run, wd = Path(run_dir), Path(weights_dir)
     if not name or "/" in name or name.startswith("."):
         raise ValueError(f"name must be a plain file stem like 'dqn-depth-stack', got {name!r}")
-    model, cfg = run / "model.pt", run / "config.json"
+    model, cfg = (run / "model.pt" if model_file is None else Path(model_file)), run / "config.json"
+    if model_file is not None and run.resolve() not in Path(model_file).resolve().parents:
+        raise ValueError(f"--model {model_file} is not a file of the run {run}")
     for p in (model, cfg):
         if not p.is_file():
             raise ValueError(f"cannot ship {run}: {p} does not exist")
@@ -137,7 +142,7 @@ def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[s
     with open(model, "rb") as src, atomic_open(dst_model, "wb") as dst:
         shutil.copyfileobj(src, dst)
     summary = run / "summary.json"
-    record = {"source_run": str(run), "config": json.loads(cfg.read_text(encoding="utf-8")),
+    record = {"source_run": str(run), "source_model": str(model), "config": json.loads(cfg.read_text(encoding="utf-8")),
               "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
     if evaluation is not None:  # tied to these exact bytes: export copies it only for a model of this sha256
         from ldvrl_runtime.detectors.model_files import sha256_file

@@ -233,12 +233,20 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
 
 
 def _setting_of(run: str) -> tuple[str, str] | None:
-    """(key, label) of a run directory's setting (``training.run_setting``); None for a bare model file."""
+    """(key, label) of a run's setting (``training.run_setting``), from its ``config.json``, or for a model
+    file (a snapshot, a shipped ``.pt``) from the configs saved in it; None if it has neither."""
     from ldvrl_bench.agents.training import run_setting
     from ldvrl_runtime.provenance import read_json_key
 
-    cfg = Path(run) / "config.json"
-    return run_setting(read_json_key(cfg, "config", "run config")) if cfg.is_file() else None
+    path = Path(run)
+    if (path / "config.json").is_file():
+        return run_setting(read_json_key(path / "config.json", "config", "run config"))
+    if path.suffix == ".pt" and path.is_file():
+        from ldvrl_bench.agents.model_io import load_torch_file
+
+        rec = load_torch_file(path)
+        return run_setting({"run": rec["run_config"], "agent": rec["agent_config"], "env": rec.get("env_config")})
+    return None
 
 
 def pool_seeds(cells: list[dict[str, Any]], settings: dict[str, tuple[str, str]],

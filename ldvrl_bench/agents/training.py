@@ -82,6 +82,10 @@ class RunConfig:
     """network input: "depth" or "rgb" frames"""
     checkpoint_every: int = 25
     """write a checkpoint every this many training episodes (and at the end)"""
+    snapshot_every: int = 0
+    """also keep the policy as ``snapshots/model-EPISODE.pt`` every this many episodes (a multiple of
+    ``checkpoint_every``; 0 = none): DQN's greedy policy swings between checkpoints, so the model to ship is
+    chosen among snapshots on validation seeds (docs/generalisation.md), never on the test seeds"""
     torch_threads: int = 1
     """torch intra-op threads (1: robust on a shared machine, see docs/agents.md)"""
     tensorboard: bool = True
@@ -98,6 +102,10 @@ class RunConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
                 raise ValueError(f"RunConfig.{name} must be an integer >= {minimum}, got {v!r}")
+        if not isinstance(self.snapshot_every, int) or isinstance(self.snapshot_every, bool) or \
+                self.snapshot_every < 0 or self.snapshot_every % self.checkpoint_every:
+            raise ValueError(f"RunConfig.snapshot_every must be 0 or a multiple of checkpoint_every "
+                             f"({self.checkpoint_every}), got {self.snapshot_every!r}")
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(f"RunConfig.env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
 
@@ -411,7 +419,20 @@ def _checkpoint(s: _Session, out: Path, spec: FrameSpec, env_config: dict[str, A
     state = dict(s.loop, np_generator=s.rng.bit_generator.state)
     write_checkpoint(out / "checkpoints", checkpoint_name(s.loop["episode"]), s.agent, s.replay, state)
     save_model(out / "model.pt", s.agent, s.rc, spec, s.loop["episode"], env_config)
+    if s.rc.snapshot_every and s.loop["episode"] % s.rc.snapshot_every == 0:
+        (out / SNAPSHOT_DIR).mkdir(exist_ok=True)
+        save_model(out / SNAPSHOT_DIR / snapshot_name(s.loop["episode"]), s.agent, s.rc, spec, s.loop["episode"],
+                   env_config)
     s.times["checkpoint_s"] += time.perf_counter() - t0
+
+
+#: Where a run keeps its policy snapshots (``RunConfig.snapshot_every``).
+SNAPSHOT_DIR = "snapshots"
+
+
+def snapshot_name(episode: int) -> str:
+    """File name of the policy snapshot after ``episode`` training episodes (sorts by episode)."""
+    return f"model-{episode:06d}.pt"
 
 
 def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.PathLike[str], *,

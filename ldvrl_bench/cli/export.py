@@ -48,16 +48,21 @@ def export(
 def ship_agent(
     run: Path = typer.Option(..., "--run", help="A finished training run folder (its model.pt and config.json)."),
     name: str = typer.Option("dqn-depth-stack", "--name", help="File stem in weights/ (default: the shipped DQN's)."),
+    model: Path | None = typer.Option(None, "--model", help="Ship this model file of the run instead of its final "
+                                                            "model.pt, e.g. a snapshot chosen on validation seeds "
+                                                            "(RUN/snapshots/model-EPISODE.pt)."),
     suite: Path | None = typer.Option(None, "--suite", help="A suite result (evaluate --suite ... --out DIR: DIR "
                                                             "or DIR/suite.json) that flew this run; its cells go "
                                                             "into the sidecar."),
-    policy: str | None = typer.Option(None, "--policy", help="The run's label in --suite (default: --run as given)."),
+    policy: str | None = typer.Option(None, "--policy", help="The model's label in --suite (default: --model, else "
+                                                              "--run, as given)."),
     weights_dir: Path | None = typer.Option(None, "--weights-dir", help="Destination (default: the checkout's "
                                                                          "weights/)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing NAME.pt in the destination."),
 ) -> None:
     """Ship a trained agent: weights/NAME.pt + NAME.json (run config, training summary and, with --suite, the
-    suite result it was measured with), sha256s in weights/manifest.json. `ldvrl-bench export --run
+    suite result it was measured with), sha256s in weights/manifest.json. --model ships one of the run's
+    snapshots instead of its final model. `ldvrl-bench export --run
     weights/NAME.pt` then carries that result into the ONNX sidecar."""
     from ldvrl_bench.agents.model_io import ship_model
     from ldvrl_bench.agents.suite import policy_evaluation
@@ -65,6 +70,8 @@ def ship_agent(
 
     if not (run / "model.pt").is_file() or not (run / "config.json").is_file():
         raise ValueError(f"--run {run} is not a finished training run (needs model.pt and config.json)")
+    if model is not None and not model.is_file():
+        raise ValueError(f"--model {model} does not exist")
     wd = weights_dir if weights_dir is not None else paths.weights_dir()
     if (wd / f"{name}.pt").exists() and not force:
         raise ValueError(f"{wd / f'{name}.pt'} exists; pass --force to replace it")
@@ -73,10 +80,11 @@ def ship_agent(
         suite_json = suite / "suite.json" if suite.is_dir() else suite
         if not suite_json.is_file():
             raise ValueError(f"--suite {suite} holds no suite.json (ldvrl-bench evaluate --suite NAME --out DIR)")
-        evaluation = policy_evaluation(suite_json, policy if policy is not None else str(run))
+        label = policy if policy is not None else str(model if model is not None else run)
+        evaluation = policy_evaluation(suite_json, label)
     elif policy is not None:
         raise ValueError("--policy names the run in a --suite result; give --suite too")
-    shipped = ship_model(run, wd, name, evaluation=evaluation)
+    shipped = ship_model(run, wd, name, evaluation=evaluation, model_file=model)
     for fname, entry in shipped.items():
         typer.echo(f"{wd / fname}: sha256 {entry['sha256'][:12]}..., {entry['bytes']} bytes")
     if evaluation is not None:

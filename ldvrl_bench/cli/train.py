@@ -89,6 +89,10 @@ def train(
                                                           "(repeatable), e.g. --set learning_rate=1e-4."),
     precision: str | None = typer.Option(None, help="Override the preset's update precision: fp32 or bf16."),
     checkpoint_every: int | None = typer.Option(None, min=1, help="Checkpoint every N episodes (default 25)."),
+    snapshot_every: int | None = typer.Option(None, min=0, help="Also keep the policy as snapshots/model-EPISODE.pt "
+                                                                "every N episodes (a multiple of "
+                                                                "--checkpoint-every; default 0 = none), to choose "
+                                                                "the model on validation seeds."),
     threads: int | None = typer.Option(None, min=1, help="torch intra-op threads (default 1, robust on a shared "
                                                          "machine; 2 is ~1.8x faster per update on an idle "
                                                          "2-core one)."),
@@ -110,7 +114,8 @@ def train(
         given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
                  "--env": env, "--env-set": env_set or None, "--env-preset": env_preset,
                  "--set": agent_set or None, "--precision": precision,
-                 "--checkpoint-every": checkpoint_every, "--threads": threads, "--tensorboard": tensorboard,
+                 "--checkpoint-every": checkpoint_every, "--snapshot-every": snapshot_every, "--threads": threads,
+                 "--tensorboard": tensorboard,
                  "--force": force or None}
         conflicts = [k for k, v in given.items() if v is not None]
         if conflicts:
@@ -147,7 +152,8 @@ def train(
         env_kwargs = apply_env_overrides(env or "uav", env_kwargs, parse_assignments(env_set, "--env-set"))
         rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed or 0, env=env or "uav",
                        env_kwargs=env_kwargs, wrappers=wrappers, input_kind=input_kind or "depth",
-                       checkpoint_every=checkpoint_every or 25, torch_threads=threads or 1,
+                       checkpoint_every=checkpoint_every or 25, snapshot_every=snapshot_every or 0,
+                       torch_threads=threads or 1,
                        tensorboard=True if tensorboard is None else tensorboard)
     res = run_training(rc, cfg, out, resume=resume, progress=progress)
     s = res.summary

@@ -168,3 +168,26 @@ def test_warm_up_shows_progress(tmp_path):
     res = runner.invoke(app, ["train", "--out", str(tmp_path / "r"), "--episodes", "1", *args])
     assert res.exit_code == 0, res.output
     assert "warm-up (20 random steps)" in res.output
+
+
+def test_snapshots_keep_the_policy_every_n_episodes(tmp_path):
+    out = tmp_path / "run"
+    res = runner.invoke(app, ["train", "--out", str(out), "--episodes", "5", "--checkpoint-every", "1",
+                              "--snapshot-every", "2", *TINY])
+    assert res.exit_code == 0, res.output
+    from ldvrl_bench.agents.model_io import load_model
+
+    snaps = sorted(p.name for p in (out / "snapshots").iterdir())
+    assert snaps == ["model-000002.pt", "model-000004.pt"]  # not 5: the final checkpoint is no multiple of 2
+    assert [load_model(out / "snapshots" / n)[1]["episode"] for n in snaps] == [2, 4]
+    assert load_model(out / "model.pt")[1]["episode"] == 5
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["run"]["snapshot_every"] == 2
+
+
+def test_snapshots_must_fall_on_checkpoints(tmp_path):
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "r"), "--episodes", "5", "--checkpoint-every", "2",
+                              "--snapshot-every", "3", *TINY])
+    assert one_line_error(res) == ("error: RunConfig.snapshot_every must be 0 or a multiple of checkpoint_every (2), "
+                                   "got 3")
+    assert not (tmp_path / "r").exists()
