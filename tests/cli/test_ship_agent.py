@@ -101,6 +101,27 @@ def test_export_drops_a_suite_result_measured_on_other_bytes(tmp_path):
     assert "evaluation" not in ex.export_model(wd / "dqn-x.pt", wd / "dqn-x.onnx", n_states=5)
 
 
+def test_ship_agent_ships_a_snapshot_of_the_run_and_finds_it_in_the_suite_by_its_path(tmp_path):
+    run = _run(tmp_path)
+    snap = run / "snapshots" / "model-000002.pt"
+    snap.parent.mkdir()
+    torch.manual_seed(7)
+    save_model(snap, DQNAgent(DQNConfig(network=NET), SPEC), RunConfig(env="toy"), SPEC, episode=2)
+    wd = tmp_path / "weights"
+    res = runner.invoke(app, ["ship-agent", "--run", str(run), "--model", str(snap), "--name", "dqn-x",
+                              "--suite", str(_suite(tmp_path, str(snap))), "--weights-dir", str(wd)])
+    assert res.exit_code == 0, res.output
+    assert (wd / "dqn-x.pt").read_bytes() == snap.read_bytes() != (run / "model.pt").read_bytes()
+    side = json.loads((wd / "dqn-x.json").read_text())
+    assert side["source_model"] == str(snap) and side["evaluation"]["policy"] == str(snap)
+    other = tmp_path / "elsewhere.pt"
+    other.write_bytes(snap.read_bytes())
+    line = one_line_error(runner.invoke(app, ["ship-agent", "--run", str(run), "--model", str(other), "--name",
+                                              "dqn-y", "--weights-dir", str(wd)]))
+    assert line == f"error: --model {other} is not a file of the run {run}"
+    assert not (wd / "dqn-y.pt").exists()
+
+
 def test_ship_agent_without_a_suite_records_no_evaluation(tmp_path):
     run = _run(tmp_path)
     wd = tmp_path / "weights"
