@@ -52,7 +52,12 @@ def test_evaluate_and_ldvrl_run_fly_the_same_yolo_to_the_same_outcomes(tmp_path,
     # the shipped DQN (torch in evaluate, its ONNX export in ldvrl-run), an RGB YOLO under the depth policy,
     # the seeded weights in both (--detector-seed 0, so shipped trained files do not change the test)
     yolo = ["--detector", "yolov4-tiny", "--detector-input", "rgb", "--detector-seed", "0"]
-    ev, ev_rec = _evaluate(tmp_path, "ev", "--run", "weights/dqn-depth-stack.pt", *yolo)
+    # ldvrl-run's sim flies the default world; evaluate flies a model in its training env unless told: the
+    # shipped model trained with domain randomisation, so put the randomised axes back to the default world
+    from ldvrl_bench.agents.suite import REFERENCE_ENV
+
+    default_world = [a for k, v in REFERENCE_ENV.items() for a in ("--env-set", f"{k}={v}")]
+    ev, ev_rec = _evaluate(tmp_path, "ev", "--run", "weights/dqn-depth-stack.pt", *default_world, *yolo)
     run_out = tmp_path / "run.json"
     res = runner.invoke(run_app, ["--model", "weights/dqn.onnx", *yolo, "--episodes", "2", "--seeds", "0",
                                   "--no-progress", "--json", "--out", str(run_out)])

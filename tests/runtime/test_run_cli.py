@@ -171,5 +171,5 @@ def test_the_shipped_model_replays_the_shipped_recording():
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip (docs/runtime.md)
-    assert out["compared_decisions"] == 243 and out["agreement"] >= 0.99
+    assert out["compared_decisions"] == 250 and out["agreement"] >= 0.99
     assert out["policy"]["checked_against_manifest"] is True
