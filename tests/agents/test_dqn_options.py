@@ -20,12 +20,29 @@ from ldvrl_runtime.frames import FrameSpec
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
 TINY_ENV = {"width": 32, "height": 32, "n_frames": 2, "max_steps": 20, "success_steps": 15}
 
-#: sha256 of the Q-network weights after :func:`_toy_run` with the options at their defaults, recorded
-#: with the code of commit 5e1df8b (before n_step / dueling existed), torch 2.13.0+cpu, CPU capability
-#: AVX512. Bit-exact float results depend on the kernels, so the check runs only where those match.
-GOLDEN = {"paper": "c21c81833e5a04cc1d96e894f0243b68b9775db760680a627286014c5cf37aa2",
-          "tuned": "b98411caede52657a44cb6de3247a55df0794e37dedbc375c567884b14ae5098"}
-GOLDEN_PLATFORM = ("2.13.0+cpu", "AVX512")
+def _cpu_flags() -> frozenset[str]:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            line = next(ln for ln in fh if ln.startswith("flags"))
+        return frozenset(line.split(":", 1)[1].split())
+    except (OSError, StopIteration):
+        return frozenset()
+
+
+#: The platform a golden hash holds on: torch build, torch's CPU capability and whether the CPU has AVX512-BF16
+#: (oneDNN picks other fp32 and bf16 kernels with it: two AVX512 hosts of this VM type, with and without it,
+#: train the same seed to different bits; the code of commit 5e1df8b does so too).
+PLATFORM = (torch.__version__, torch.backends.cpu.get_cpu_capability(), "avx512_bf16" in _cpu_flags())
+#: sha256 of the Q-network weights after :func:`_toy_run` with the options at their defaults, recorded with the
+#: code of commit 5e1df8b (before n_step / dueling existed) on each platform; bit-exact float results depend on
+#: the kernels, so the check runs only on a recorded platform. The first host's flags were not recorded; it gave
+#: other bits than the AVX512-BF16 host, so it is listed as the one without.
+GOLDEN = {
+    ("2.13.0+cpu", "AVX512", False): {"paper": "c21c81833e5a04cc1d96e894f0243b68b9775db760680a627286014c5cf37aa2",
+                                      "tuned": "b98411caede52657a44cb6de3247a55df0794e37dedbc375c567884b14ae5098"},
+    ("2.13.0+cpu", "AVX512", True): {"paper": "96efe95d7b5bdadea2a82a554b5530aef48ccf43e6c335477b49ceb9e86b17a5",
+                                     "tuned": "6d6b06d6f6ff925856b3e3d8e37f8bedd44f75e070c72cc6488bd6bf47bd093f"},
+}
 
 
 def _weights_sha256(agent: DQNAgent) -> str:
@@ -51,9 +68,9 @@ def _toy_run(tmp_path, preset: str, **options) -> DQNAgent:
 
 @pytest.mark.parametrize("preset", ["paper", "tuned"])
 def test_defaults_train_bit_identically_to_the_code_before_the_options(tmp_path, preset):
-    if (torch.__version__, torch.backends.cpu.get_cpu_capability()) != GOLDEN_PLATFORM:
-        pytest.skip(f"golden weights recorded on torch/CPU {GOLDEN_PLATFORM}")
-    assert _weights_sha256(_toy_run(tmp_path, preset)) == GOLDEN[preset]
+    if PLATFORM not in GOLDEN:
+        pytest.skip(f"golden weights recorded on torch / CPU capability / AVX512-BF16 {sorted(GOLDEN)}, not {PLATFORM}")
+    assert _weights_sha256(_toy_run(tmp_path, preset)) == GOLDEN[PLATFORM][preset]
 
 
 @pytest.mark.parametrize("options", [{"n_step": 3}, {"dueling": True}])
