@@ -245,7 +245,9 @@ def _setting_of(run: str) -> tuple[str, str] | None:
         from ldvrl_bench.agents.model_io import load_torch_file
 
         rec = load_torch_file(path)
-        return run_setting({"run": rec["run_config"], "agent": rec["agent_config"], "env": rec.get("env_config")})
+        saved = rec if isinstance(rec, dict) else {}
+        if isinstance(saved.get("run_config"), dict) and isinstance(saved.get("agent_config"), dict):
+            return run_setting({"run": rec["run_config"], "agent": rec["agent_config"], "env": rec.get("env_config")})
     return None
 
 
