@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -419,10 +420,11 @@ def _checkpoint(s: _Session, out: Path, spec: FrameSpec, env_config: dict[str, A
     state = dict(s.loop, np_generator=s.rng.bit_generator.state)
     write_checkpoint(out / "checkpoints", checkpoint_name(s.loop["episode"]), s.agent, s.replay, state)
     save_model(out / "model.pt", s.agent, s.rc, spec, s.loop["episode"], env_config)
-    if s.rc.snapshot_every and s.loop["episode"] % s.rc.snapshot_every == 0:
+    if s.rc.snapshot_every and s.loop["episode"] % s.rc.snapshot_every == 0:  # the bytes just written, copied
         (out / SNAPSHOT_DIR).mkdir(exist_ok=True)
-        save_model(out / SNAPSHOT_DIR / snapshot_name(s.loop["episode"]), s.agent, s.rc, spec, s.loop["episode"],
-                   env_config)
+        with open(out / "model.pt", "rb") as src, atomic_open(out / SNAPSHOT_DIR / snapshot_name(s.loop["episode"]),
+                                                              "wb") as dst:
+            shutil.copyfileobj(src, dst)
     s.times["checkpoint_s"] += time.perf_counter() - t0
 
 
