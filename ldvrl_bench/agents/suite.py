@@ -164,7 +164,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
             overrides.
         n_boot: bootstrap resamples.
         out_dir: where finished cells are kept (``cells/*.json``, written atomically): a rerun with the
-            same ``out_dir`` and configuration skips them, so an interrupted suite loses nothing.
+            same ``out_dir``, configuration and model files (sha256) skips them, so an interrupted suite
+            loses nothing and a retrained run is never reported with its old model's episodes.
         log: a text stream for one progress line per cell (default stderr; None-like False for none).
         conditions: fly only these conditions (names in ``CONDITIONS``, in this order) instead of the
             suite's own, e.g. the ablation's few validation conditions (``agents/ablation.py``).
@@ -173,7 +174,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         {"suite", "split", "episodes", "conditions": [...], "policies": [...], "cells": [{"policy",
         "condition", "summary", "episodes"}]}.
     """
-    from ldvrl_bench.agents.evaluation import evaluate
+    from ldvrl_bench.agents.evaluation import evaluate, model_file_of
+    from ldvrl_runtime.detectors.model_files import sha256_file
     from ldvrl_runtime.fileio import write_json_atomic
 
     suite_conds, default_episodes = suite_conditions(suite)
@@ -192,6 +194,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     stream = sys.stderr if log is None else log
     sources: list[tuple[str, str]] = [(str(r), "run") for r in runs] + [(p, "policy") for p in policies]
     base = dict(env_overrides or {})
+    # a run's cells belong to its model file: retrained or re-shipped under the same path, it is flown again
+    model_sha = {label: sha256_file(model_file_of(label)) for label, kind in sources if kind == "run"}
     cells: list[dict[str, Any]] = []
     total = len(sources) * len(suite_conds)
     for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
@@ -199,7 +203,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         overrides = {**reference, **base, **cond.env_overrides}
         # the effective overrides are in the key: a cell flown under other rules is flown again, not kept
         key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
-               "env_overrides": base, "condition_env": overrides, "n_boot": n_boot}
+               "env_overrides": base, "condition_env": overrides, "n_boot": n_boot,
+               "model_sha256": model_sha.get(label)}
         cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
         if cell_file is not None and cell_file.is_file():
             done = json.loads(cell_file.read_text())

@@ -272,3 +272,35 @@ def test_domain_random_preset_trains_two_episodes(tmp_path):
     assert (out / "model.pt").is_file()
     msg = one_line_error(runner.invoke(app, ["train", "--env-preset", "chaos", "--out", str(tmp_path / "x")]))
     assert "unknown env preset 'chaos'" in msg
+
+
+def test_a_kept_cell_belongs_to_its_model_file(tmp_path):
+    """A run retrained (or a model re-shipped) under the same path must be flown again, not reported with the
+    old model's episodes: the cell key holds the model file's sha256."""
+    import shutil
+
+    from ldvrl_bench.agents.suite import run_suite
+
+    def train(seed: int, out) -> None:
+        res = runner.invoke(app, ["train", "--env", "toy", "--episodes", "2", "--seed", str(seed), "--set",
+                                  "learning_starts=8", "--set", "batch_size=4", "--no-tensorboard", "--no-progress",
+                                  "--out", str(out)])
+        assert res.exit_code == 0, res.output
+
+    train(0, tmp_path / "a")
+    train(1, tmp_path / "b")
+    assert (tmp_path / "a" / "model.pt").read_bytes() != (tmp_path / "b" / "model.pt").read_bytes()
+    run = tmp_path / "run.pt"
+    shutil.copy(tmp_path / "a" / "model.pt", run)
+    out = tmp_path / "suite"
+    kw = dict(runs=[str(run)], episodes=1, n_boot=100, out_dir=out, conditions=["as-trained"])
+    log = io.StringIO()
+    run_suite("smoke", log=log, **kw)
+    run_suite("smoke", log=log, **kw)
+    assert log.getvalue().count("done before, kept") == 1  # same model file: the cell is kept
+    shutil.copy(tmp_path / "b" / "model.pt", run)  # "retrained" under the same path
+    log = io.StringIO()
+    run_suite("smoke", log=log, **kw)
+    assert "done before, kept" not in log.getvalue()
+    cell = json.loads(next((out / "cells").glob("*.json")).read_text())
+    assert cell["key"]["model_sha256"] == __import__("hashlib").sha256(run.read_bytes()).hexdigest()
