@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ldvrl_bench.agents.suite import pool_seeds
+from ldvrl_bench.agents.suite import pool_seeds, pooled_table
 from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
 from ldvrl_runtime.provenance import read_json_key, result_record
 
@@ -79,25 +79,11 @@ def pool_records(records: list[dict[str, Any]], settings: list[tuple[str, list[s
 
 
 def pooled_markdown(result: dict[str, Any]) -> str:
-    """Conditions as rows, settings as columns: pooled success [95% CI] (each run's own rate)."""
-    labels = list(dict.fromkeys(r["setting"] for r in result["pooled"]))
-    by = {(r["setting"], r["condition"]): r for r in result["pooled"]}
+    """Conditions as rows, settings as columns: pooled success [95% CI] (each run's own rate); the suite's table."""
     rules = result["rules"]
     lines = [f"Suite `{rules['suite']}`, {rules['split']} seeds {rules['seeds']}, {rules['episodes']} episodes per "
              "run and condition, seeds pooled across records: success rate [95% bootstrap CI over the pooled "
-             "episodes] (each run's own rate).", "",
-             "| condition | " + " | ".join(f"{lab} ({len(by[(lab, result['conditions'][0])]['runs'])} runs)"
-                                         for lab in labels) + " |",
-             "|---|" + "---|" * len(labels)]
-    for cond in result["conditions"]:
-        cells = []
-        for lab in labels:
-            r = by[(lab, cond)]
-            s = r["summary"]
-            lo, hi = s["success_rate_ci95"]
-            own = ", ".join(f"{x:.2f}" for x in r["per_run_success"])
-            cells.append(f"{s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] ({own})")
-        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+             "episodes] (each run's own rate).", "", *pooled_table(result["pooled"], result["conditions"])]
     return "\n".join(lines) + "\n"
 
 

@@ -319,6 +319,24 @@ def suite_csv(result: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
+def pooled_table(pooled: list[dict[str, Any]], conditions: Sequence[str]) -> list[str]:
+    """The Markdown lines of :func:`pool_seeds` rows: conditions as rows, settings as columns, pooled success
+    [95% CI] and each run's own rate in parentheses ("-" where a setting has no row for a condition)."""
+    settings = list(dict.fromkeys(p["setting"] for p in pooled))
+    pby = {(p["setting"], p["condition"]): p for p in pooled}
+    lines = ["| condition | " + " | ".join(f"{s} ({len(next(p for p in pooled if p['setting'] == s)['runs'])} "
+                                         "runs)" for s in settings) + " |",
+             "|---|" + "---|" * len(settings)]
+    for n in conditions:
+        cells = []
+        for st in settings:
+            p = pby.get((st, n))
+            cells.append("-" if p is None else _ci(p["summary"], "success_rate", 2) + " ("
+                         + ", ".join(f"{v:.2f}" for v in p["per_run_success"]) + ")")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def suite_markdown(result: dict[str, Any]) -> str:
     """A success table (conditions x policies) and one full table per policy, 95% CIs in brackets."""
     pols = result["policies"]
@@ -331,22 +349,10 @@ def suite_markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {n} | " + " | ".join(_ci(by[(p, n)], "success_rate", 2) if (p, n) in by else "-"
                                                 for p in pols) + " |")
     pooled = result.get("pooled", [])
-    settings = list(dict.fromkeys(p["setting"] for p in pooled))
-    if settings:
-        pby = {(p["setting"], p["condition"]): p for p in pooled}
+    if pooled:
         lines += ["", "Success rate, seeds pooled (runs of one setting that differ only in their seed): all their "
                   "episodes, 95% bootstrap CI over episodes (it does not hold the spread between seeds: each run's "
-                  "own rate follows in parentheses):", "",
-                  "| condition | " + " | ".join(f"{s} ({len(next(p for p in pooled if p['setting'] == s)['runs'])} "
-                                               "runs)" for s in settings) + " |",
-                  "|---|" + "---|" * len(settings)]
-        for n in names:
-            cells = []
-            for st in settings:
-                p = pby.get((st, n))
-                cells.append("-" if p is None else _ci(p["summary"], "success_rate", 2) + " ("
-                             + ", ".join(f"{v:.2f}" for v in p["per_run_success"]) + ")")
-            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+                  "own rate follows in parentheses):", "", *pooled_table(pooled, names)]
     for p in pols:
         lines += ["", f"`{p}`:", "", "| condition | " + " | ".join(h for h, _ in TABLE_METRICS) + " |",
                   "|---|" + "---|" * len(TABLE_METRICS)]
