@@ -73,6 +73,10 @@ class DQNConfig(OffPolicyConfig):
     the sum stops early at a terminal or the episode's end)"""
     dueling: bool = False
     """dueling Q head, Q = V(s) + A(s, a) - mean_a A (departure; False = the paper's single linear head)"""
+    mirror_symmetric: bool = False
+    """Q(s, a) averaged with Q(mirrored s, mirrored a): frames flipped left-right, box mirrored, right and
+    left swapped (departure; no new weights, twice the forward cost; `weights mirror-symmetrise` sets it
+    on a trained model)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -80,8 +84,9 @@ class DQNConfig(OffPolicyConfig):
             raise ValueError(f"DQNConfig.loss must be one of {LOSSES}, got {self.loss!r}")
         if not isinstance(self.n_step, int) or isinstance(self.n_step, bool) or self.n_step < 1:
             raise ValueError(f"DQNConfig.n_step must be an integer >= 1, got {self.n_step!r}")
-        if not isinstance(self.dueling, bool):
-            raise ValueError(f"DQNConfig.dueling must be true or false, got {self.dueling!r}")
+        for flag in ("dueling", "mirror_symmetric"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"DQNConfig.{flag} must be true or false, got {getattr(self, flag)!r}")
         self.check_positive("learning_rate")
         if not isinstance(self.target_update_interval, int) or self.target_update_interval < 1:
             raise ValueError(f"DQNConfig.target_update_interval must be an integer >= 1, "
@@ -161,7 +166,8 @@ class DQNAgent(GreedyActing):
         self.config = config
         self.spec = spec
         self.n_actions = n_actions
-        self.q = prepare_module(QNetwork(spec, config.network, n_actions, dueling=config.dueling),
+        self.q = prepare_module(QNetwork(spec, config.network, n_actions, dueling=config.dueling,
+                                         mirror_symmetric=config.mirror_symmetric),
                                 config.channels_last)
         self.target_q = copy.deepcopy(self.q)
         self.target_q.requires_grad_(False)

@@ -112,6 +112,39 @@ def load_model(path: str | os.PathLike[str]) -> tuple[Agent, dict[str, Any]]:
     return agent, rec
 
 
+def mirror_symmetrise_model(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
+                             force: bool = False) -> dict[str, Any]:
+    """Write ``dst``: the DQN model file ``src`` with ``mirror_symmetric`` on, its weights untouched.
+
+    The mirror-symmetric Q-network (:class:`ldvrl_bench.agents.networks.QNetwork`) adds no parameters, so
+    a model trained without it is made symmetric by its config alone; ``derived_from`` in the new file
+    names the source and its sha256 (the run's ``config.json`` still says how the weights were trained).
+
+    Raises:
+        ValueError: ``src`` is not a DQN model file or is already symmetric, or ``dst`` exists (no
+            ``force``) or is ``src`` itself.
+    """
+    from ldvrl_runtime.detectors.model_files import sha256_file
+    from ldvrl_runtime.fileio import check_new_file
+
+    src_p, dst_p = Path(src), Path(dst)
+    _, rec = load_model(src_p)  # refuses a damaged, unsafe or foreign file by name
+    if rec["algo"] != "dqn":
+        raise ValueError(f"{src_p} holds a {rec['algo']!r} agent; only a DQN's Q-network can be mirror-symmetrised")
+    if rec["agent_config"].get("mirror_symmetric"):
+        raise ValueError(f"{src_p} is already mirror-symmetric (agent_config.mirror_symmetric is true)")
+    if dst_p.resolve() == src_p.resolve():
+        raise ValueError(f"--out {dst_p} is the source model itself: name a new file")
+    check_new_file(dst_p, force=force)
+    out = dict(rec, agent_config={**rec["agent_config"], "mirror_symmetric": True},
+               derived_from={"model": str(src_p), "sha256": sha256_file(src_p),
+                             "change": "agent_config.mirror_symmetric = true (same weights)"})
+    dst_p.parent.mkdir(parents=True, exist_ok=True)
+    save_torch_file(out, dst_p)
+    load_model(dst_p)  # the written file rebuilds
+    return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
+
+
 def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
                evaluation: dict[str, Any] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:

@@ -12,7 +12,9 @@ concatenated with the 4 normalised bounding-box coordinates. Two interchangeable
 Heads on top of ``concat(state, bbox)``:
 
 * :class:`QNetwork` (DQN): 8 Q-values; with ``dueling=True`` (a DQN option, off in both presets) a
-  value stream V(s) and an advantage stream A(s, a), Q = V + A - mean_a A (Wang et al. 2016).
+  value stream V(s) and an advantage stream A(s, a), Q = V + A - mean_a A (Wang et al. 2016); with
+  ``mirror_symmetric=True`` (a DQN option, off in both presets) Q(s, a) averaged with Q(mirror(s),
+  mirror(a)), so the policy flies a left-right mirrored world exactly as its mirror image.
 * :class:`DeterministicActor` (DDPG/TD3): 8 action scores in [-1, 1] (tanh); the executed action is
   their argmax.
 * :class:`Critic` (DDPG/TD3/SAC): Q(s, a) for an 8-d action vector.
@@ -34,7 +36,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ldvrl_runtime.actions import N_ACTIONS
+from ldvrl_runtime.actions import MIRRORED_ACTION, N_ACTIONS
 from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.frames import FrameSpec
 
@@ -229,19 +231,38 @@ class QNetwork(_EncoderHead):
             second stream of the same hidden widths, ``value_head``, gives V(s); Q = V + A - mean(A).
             Subtracting the mean makes V and A identifiable. False (the paper's single head) builds
             exactly the modules it always did, so a seeded network is unchanged.
+        mirror_symmetric: Q(s, a) = 1/2 [q(s, a) + q(mirror(s), mirror(a))], with q the network above,
+            mirror(s) the frames flipped left-right and the box mirrored (:func:`mirror_boxes`) and
+            mirror(a) :data:`ldvrl_runtime.actions.MIRRORED_ACTION`. The tracking task is left-right
+            symmetric (a centred camera, a symmetric action set), so the exact Q-function is too; a
+            trained q is not, and a domain-randomised run still flew the mirrored path worse than its
+            own (docs/generalisation.md). Adds no parameters (the same state dict loads either way) and
+            doubles the forward cost; the ONNX export carries the flip, so the runtime serves it as is.
     """
 
     def __init__(self, spec: FrameSpec, config: NetworkConfig, n_actions: int = N_ACTIONS,
-                 dueling: bool = False) -> None:
+                 dueling: bool = False, mirror_symmetric: bool = False) -> None:
         super().__init__(spec, config, n_actions)
         self.n_actions = n_actions
         self.dueling = bool(dueling)
+        self.mirror_symmetric = bool(mirror_symmetric)
+        if self.mirror_symmetric and n_actions != N_ACTIONS:
+            raise ValueError(f"mirror_symmetric needs the {N_ACTIONS} actions of paper Table 1 (their mirror "
+                             f"table), got n_actions={n_actions}")
         self.value_head: nn.Sequential | None = None
         if self.dueling:
             self.value_head, _ = _mlp(self.encoder.out_dim + BBOX_DIM, (*config.head_hidden, 1),
                                       last_activation=False)
 
     def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        q = self._q(frames, bbox)
+        if not self.mirror_symmetric:
+            return q
+        q_mirror = self._q(torch.flip(frames, dims=(3,)), mirror_boxes(bbox))
+        return 0.5 * (q + q_mirror[:, list(MIRRORED_ACTION)])
+
+    def _q(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        """The network's own Q-values (no mirror average)."""
         x = self.features(frames, bbox)
         if self.value_head is None:
             return self.run_head(x)
@@ -249,6 +270,17 @@ class QNetwork(_EncoderHead):
         with torch.autocast("cpu", enabled=False):
             value = self.value_head(x.float())
         return value + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+def mirror_boxes(bbox: torch.Tensor) -> torch.Tensor:
+    """Normalised boxes (B, 4) mirrored left-right: (x1, y1, x2, y2) -> (1 - x2, y1, 1 - x1, y2).
+
+    Pixel-edge coordinates make this exact: a frame flipped left-right puts column edge x at W - x.
+    A missing box (all -1, :func:`ldvrl_runtime.frames.normalize_bbox`) stays missing.
+    """
+    x1, y1, x2, y2 = bbox.unbind(dim=1)
+    mirrored = torch.stack([1.0 - x2, y1, 1.0 - x1, y2], dim=1)
+    return torch.where((x1 < 0).unsqueeze(1), bbox, mirrored)
 
 
 class DeterministicActor(_EncoderHead):

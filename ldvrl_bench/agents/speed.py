@@ -158,6 +158,10 @@ def run(compile_nets: bool = False, ddpg: bool = False, min_time_s: float = 3.0,
 DQN_OPTIONS: dict[str, dict[str, Any]] = {
     "tuned": {}, "tuned+n_step=3": {"n_step": 3}, "tuned+dueling": {"dueling": True},
     "tuned+n_step=3+dueling": {"n_step": 3, "dueling": True},
+    "tuned+mirror_symmetric": {"mirror_symmetric": True},
+    # the preset's bf16 against fp32: the ratio says whether this CPU does bfloat16 in hardware
+    "tuned+precision=fp32": {"precision": "fp32"},
+    "tuned+precision=fp32+mirror_symmetric": {"precision": "fp32", "mirror_symmetric": True},
 }
 
 
@@ -198,7 +202,7 @@ def time_dqn_options(threads: int = 1, calls: int = 120, seed: int = 0) -> dict[
                      "sample_plus_update_p50_ms": p50, "sample_p50_ms": float(np.median(sample[name])),
                      "update_p50_ms": float(np.median(np.subtract(learn[name], sample[name]))),
                      "ratio_to_tuned": p50 / base})
-        print(f"{name:24s} threads={threads}  sample+update p50 {p50:6.1f} ms  (x{p50 / base:.3f})  "
+        print(f"{name:38s} threads={threads}  sample+update p50 {p50:6.1f} ms  (x{p50 / base:.3f})  "
               f"sample {rows[-1]['sample_p50_ms']:5.2f} ms  update {rows[-1]['update_p50_ms']:6.1f} ms", flush=True)
     return {"dqn_options": rows}
 

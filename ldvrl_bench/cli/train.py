@@ -155,6 +155,11 @@ def train(
                        checkpoint_every=checkpoint_every or 25, snapshot_every=snapshot_every or 0,
                        torch_threads=threads or 1,
                        tensorboard=True if tensorboard is None else tensorboard)
+    from ldvrl_bench.agents.common import slow_precision_warning
+
+    slow = slow_precision_warning(cfg.precision)
+    if slow is not None:
+        typer.echo(slow, err=True)
     res = run_training(rc, cfg, out, resume=resume, progress=progress)
     s = res.summary
     typer.echo(f"done: {res.episodes_done} episodes, {res.global_step} env steps -> {out}")

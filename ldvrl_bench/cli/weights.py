@@ -100,6 +100,25 @@ def export_onnx_cmd(
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes)")
 
 
+@weights_app.command("mirror-symmetrise")
+def mirror_symmetrise(
+    model: Path = typer.Argument(..., help="A DQN model file (.pt: a run's model.pt, a snapshot, weights/NAME.pt)."),
+    out: Path | None = typer.Option(None, help="Destination .pt (default: MODEL's name with -mirror, beside it)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Write a mirror-symmetric copy of a trained DQN: Q(s, a) averaged with Q(mirrored s, mirrored a).
+
+    Same weights, one config flag (agent_config.mirror_symmetric); the policy then flies a left-right
+    mirrored world exactly as its mirror image. Evaluate, export and ship the new file like any model.
+    """
+    from ldvrl_bench.agents.model_io import mirror_symmetrise_model
+
+    dst = out if out is not None else model.with_name(f"{model.stem}-mirror{model.suffix or '.pt'}")
+    with _named_files():
+        rec = mirror_symmetrise_model(model, dst, force=force)
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): {model} with mirror_symmetric on")
+
+
 @weights_app.command("verify")
 def verify(
     path: Path = typer.Argument(..., help="A model file: .weights (with --cfg), .cfg, .onnx (YOLO or policy) or .pt."),

@@ -22,6 +22,12 @@ class Action(IntEnum):
 
 
 N_ACTIONS = len(Action)
+#: Each action's mirror image across the camera's vertical centre line, indexed by id: right and left swap,
+#: up, down, forward and hover map to themselves. What a left-right mirrored world asks of the UAV
+#: (the mirror-symmetric Q-network, ``ldvrl_bench.agents.networks.QNetwork``, reads Q-values through it).
+MIRRORED_ACTION: tuple[int, ...] = tuple(int(m) for m in (
+    Action.MOVE_LEFT, Action.MOVE_RIGHT, Action.TURN_LEFT, Action.TURN_RIGHT,
+    Action.MOVE_UP, Action.MOVE_DOWN, Action.MOVE_FORWARD, Action.HOVER))
 #: Paper spelling of each action, indexed by id (Table 1).
 ACTION_NAMES: tuple[str, ...] = (
     "MoveRight",

@@ -15,8 +15,8 @@ from typing import Any
 
 from ldvrl_runtime.fileio import write_json_atomic
 
-__all__ = ["cpu_model", "machine_info", "peak_rss_bytes", "read_json_key", "result_record", "rss_bytes", "versions",
-           "write_json_atomic"]
+__all__ = ["cpu_flags", "cpu_model", "machine_info", "native_bf16", "peak_rss_bytes", "read_json_key", "result_record",
+           "rss_bytes", "versions", "write_json_atomic"]
 
 _LIBS = ("numpy", "opencv-python-headless", "onnxruntime", "onnx", "torch", "pybullet", "gymnasium",
          "ldvrl-bench")
@@ -34,6 +34,28 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags (``flags`` of /proc/cpuinfo on Linux; empty elsewhere)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.lower().startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def native_bf16(flags: frozenset[str] | None = None) -> bool:
+    """Whether the CPU computes bfloat16 in hardware (AVX512-BF16 or AMX-BF16).
+
+    Without it torch's CPU bf16 autocast still runs, converting in software: the tuned DQN update took
+    675 ms instead of 70 ms in fp32 on an AVX2-only AMD EPYC (docs/agents.md, speed section).
+    """
+    f = cpu_flags() if flags is None else flags
+    return bool({"avx512_bf16", "amx_bf16"} & f)
+
+
 def usable_cpus() -> int:
     """CPUs this process may run on (its affinity mask on Linux): THE default thread count of the benchmarks."""
     try:
@@ -48,6 +70,7 @@ def machine_info() -> dict[str, Any]:
         "cpu_model": cpu_model(),
         "logical_cpus": os.cpu_count(),
         "usable_cpus": usable_cpus(),
+        "native_bf16": native_bf16(),
         "machine": platform.machine(),
         "system": f"{platform.system()} {platform.release()}",
         "python": platform.python_version(),

@@ -84,3 +84,32 @@ def test_a_file_that_is_no_pickle_is_called_damaged_not_unsafe(tmp_path):
     with pytest.raises(ValueError) as e:
         load_torch_file(p)
     assert str(e.value) == f"model file is not a torch file, or is corrupt or truncated: {p}"
+
+
+def test_mirror_symmetrise_writes_the_same_weights_with_the_flag_on(tmp_path):
+    from ldvrl_bench.agents.model_io import mirror_symmetrise_model
+    from ldvrl_runtime.detectors.model_files import sha256_file
+
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    src, dst = tmp_path / "m.pt", tmp_path / "m-mirror.pt"
+    save_model(src, agent, RunConfig(env="toy"), SPEC, episode=7)
+    info = mirror_symmetrise_model(src, dst)
+    back, rec = load_model(dst)
+    assert back.q.mirror_symmetric and rec["agent_config"]["mirror_symmetric"] is True
+    assert rec["episode"] == 7 and rec["derived_from"]["sha256"] == sha256_file(src) == info["derived_from"]["sha256"]
+    for a, b in zip(agent.q.state_dict().values(), back.q.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    # refusals, each by name: an existing output, the source itself, an already symmetric model, a DDPG
+    with pytest.raises(ValueError, match="m-mirror.pt exists"):
+        mirror_symmetrise_model(src, dst)
+    with pytest.raises(ValueError, match="is the source model itself"):
+        mirror_symmetrise_model(src, src, force=True)
+    with pytest.raises(ValueError, match="already mirror-symmetric"):
+        mirror_symmetrise_model(dst, tmp_path / "again.pt")
+    from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
+
+    ddpg = tmp_path / "ddpg.pt"
+    ddpg_agent = DDPGAgent(DDPGConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    save_model(ddpg, ddpg_agent, RunConfig(algo="ddpg", env="toy"), SPEC, episode=1)
+    with pytest.raises(ValueError, match="holds a 'ddpg' agent"):
+        mirror_symmetrise_model(ddpg, tmp_path / "d2.pt")

@@ -75,6 +75,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench weights export-onnx": (["--cfg", f"{MISSING}.cfg", "--weights", f"{MISSING}.weights",
                                          "--out", "out/m.onnx"], f"{MISSING}.cfg"),
     "ldvrl-bench weights init": (["--cfg", f"{MISSING}.cfg", "--out", "out/w.weights"], f"{MISSING}.cfg"),
+    "ldvrl-bench weights mirror-symmetrise": ([f"{MISSING}.pt"], f"{MISSING}.pt"),
     "ldvrl-bench weights shipped": (["--jsn"], "--jsn"),  # it takes no values: a mistyped option then
     "ldvrl-bench weights verify": ([f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-run": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),

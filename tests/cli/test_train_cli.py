@@ -191,3 +191,21 @@ def test_snapshots_must_fall_on_checkpoints(tmp_path):
     assert one_line_error(res) == ("error: RunConfig.snapshot_every must be 0 or a multiple of checkpoint_every (2), "
                                    "got 3")
     assert not (tmp_path / "r").exists()
+
+
+def test_train_warns_in_one_line_when_bf16_has_no_hardware_here(tmp_path, monkeypatch):
+    import ldvrl_runtime.provenance as prov
+
+    monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx2"}))
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "slow"), "--episodes", "1", "--precision", "bf16",
+                              *TINY])
+    assert res.exit_code == 0, res.output
+    warned = [line for line in res.output.splitlines() if line.startswith("warning: precision bf16")]
+    assert len(warned) == 1 and warned[0].endswith("pass --precision fp32")
+    monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx512_bf16"}))
+    quiet = runner.invoke(app, ["train", "--out", str(tmp_path / "fast"), "--episodes", "1", "--precision", "bf16",
+                                *TINY])
+    assert quiet.exit_code == 0 and "warning: precision" not in quiet.output
+    monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx2"}))
+    fp32 = runner.invoke(app, ["train", "--out", str(tmp_path / "fp32"), "--episodes", "1", *TINY])
+    assert fp32.exit_code == 0 and "warning: precision" not in fp32.output

@@ -174,3 +174,23 @@ def test_cfgs_out_must_be_a_folder(tmp_path):
     res = runner.invoke(app, ["weights", "cfgs", "--out", str(mine)])
     assert res.exit_code == 2 and f"--out must be a folder, but {mine} is a file" in res.output
     assert mine.read_text() == "mine"
+
+
+def test_mirror_symmetrise_writes_beside_the_model_and_refuses_to_overwrite(tmp_path):
+    from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+    from ldvrl_bench.agents.model_io import load_model, save_model
+    from ldvrl_bench.agents.networks import NetworkConfig
+    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_runtime.frames import FrameSpec
+
+    spec = FrameSpec(width=32, height=32, n_frames=2)
+    src = tmp_path / "model-000450.pt"
+    save_model(src, DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), spec), RunConfig(env="toy"), spec, 450)
+    res = runner.invoke(app, ["weights", "mirror-symmetrise", str(src)])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "model-000450-mirror.pt"
+    assert load_model(out)[0].q.mirror_symmetric
+    again = runner.invoke(app, ["weights", "mirror-symmetrise", str(src)])
+    assert again.exit_code != 0 and "model-000450-mirror.pt exists" in again.output
+    forced = runner.invoke(app, ["weights", "mirror-symmetrise", str(src), "--out", str(out), "--force"])
+    assert forced.exit_code == 0, forced.output
