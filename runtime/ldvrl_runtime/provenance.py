@@ -22,28 +22,26 @@ _LIBS = ("numpy", "opencv-python-headless", "onnxruntime", "onnx", "torch", "pyb
          "ldvrl-bench")
 
 
-def cpu_model() -> str:
-    """The CPU's model name (from /proc/cpuinfo on Linux, platform.processor() elsewhere)."""
+def _cpuinfo_value(key: str) -> str | None:
+    """The first ``key : value`` of /proc/cpuinfo (Linux), or None where there is none."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:
-                if line.lower().startswith("model name"):
+                if line.lower().startswith(key):
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux, platform.processor() elsewhere)."""
+    return _cpuinfo_value("model name") or platform.processor() or platform.machine()
 
 
 def cpu_flags() -> frozenset[str]:
     """The CPU's feature flags (``flags`` of /proc/cpuinfo on Linux; empty elsewhere)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.lower().startswith("flags"):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return frozenset()
+    return frozenset((_cpuinfo_value("flags") or "").split())
 
 
 def native_bf16(flags: frozenset[str] | None = None) -> bool:
