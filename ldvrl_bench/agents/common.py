@@ -93,14 +93,15 @@ def slow_precision_warning(precision: str, flags: frozenset[str] | None = None) 
     """A one-line warning when ``precision`` will be slow on this CPU (bf16 without hardware bf16), else None.
 
     The tuned presets use bf16 for speed on CPUs that have it (-27% per update on an AVX512-BF16 Xeon); on
-    others the same setting is ~10x slower than fp32, and a user would only see it in the progress bar's ETA.
+    others the same setting is ~8x slower than fp32 (7.7x on an AVX2 AMD EPYC), and a user would only see it
+    in the progress bar's ETA.
     """
     from ldvrl_runtime.provenance import native_bf16
 
     if precision != "bf16" or native_bf16(flags):
         return None
     return ("warning: precision bf16 on a CPU without hardware bfloat16 (no AVX512-BF16 or AMX flag): each "
-            "update runs ~10x slower than fp32 here (docs/agents.md, speed); pass --precision fp32")
+            "update runs ~8x slower than fp32 here (docs/agents.md, speed); pass --precision fp32")
 
 
 def make_adam(params: Any, lr: float, eps: float, fused: bool = True) -> torch.optim.Adam:

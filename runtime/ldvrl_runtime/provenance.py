@@ -47,8 +47,8 @@ def cpu_flags() -> frozenset[str]:
 def native_bf16(flags: frozenset[str] | None = None) -> bool:
     """Whether the CPU computes bfloat16 in hardware (AVX512-BF16 or AMX-BF16).
 
-    Without it torch's CPU bf16 autocast still runs, converting in software: the tuned DQN update took
-    675 ms instead of 70 ms in fp32 on an AVX2-only AMD EPYC (docs/agents.md, speed section).
+    Without it torch's CPU bf16 autocast still runs, converting in software: a tuned DQN training step's
+    sample + update took 743 ms instead of 97 ms in fp32 on an AVX2-only AMD EPYC (docs/agents.md, speed).
     """
     f = cpu_flags() if flags is None else flags
     return bool({"avx512_bf16", "amx_bf16"} & f)
