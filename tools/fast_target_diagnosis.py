@@ -4,8 +4,10 @@
 
 Flies MODEL (a run's model.pt or a snapshot) and the servo in the suite's reference world with the target at
 SPEED_MPS (default 2.5) on the first EPISODES (default 30) validation-seed episodes, and prints per policy: the
-outcomes, the share of each action, and the mean UAV-target distance 10 steps in and at the end
-(docs/generalisation.md, phase 3). Validation seeds only: diagnosing on the test seeds would tune on them.
+outcomes (and what each collision struck: target, obstacle or ground), the share of each action, and the mean
+UAV-target distance 10 steps in, at the end and at its closest (docs/generalisation.md, phases 3-5). For a
+mirror-symmetric model it also prints which action each half of its mean Q (the network on the state, and on the
+mirrored state with the actions mirrored back) would choose alone, and how often the two disagree. Validation seeds only: diagnosing on the test seeds would tune on them.
 """
 
 from __future__ import annotations
@@ -22,10 +24,46 @@ from ldvrl_bench.agents.suite import REFERENCE_ENV, suite_env_seeds
 from ldvrl_runtime.actions import ACTION_NAMES
 
 
+class MirrorSplit:
+    """A mirror-symmetric model's policy that also records, at each step, the action its own half q(s, .)
+    and its mirrored half q(mirror(s), mirror(.)) would each choose alone (the policy acts on their mean)."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        self.network = policy.policy.network
+        self.own: Counter[str] = Counter()
+        self.mirrored: Counter[str] = Counter()
+        self.disagree = 0
+
+    def __call__(self, obs) -> int:
+        mean = self.policy.q_values_of(obs)
+        self.network.mirror_symmetric = False
+        try:
+            own = self.policy.q_values_of(obs)
+        finally:
+            self.network.mirror_symmetric = True
+        mirrored = 2.0 * mean - own  # the mean is (own + mirrored) / 2
+        a_own, a_mirrored = int(np.argmax(own)), int(np.argmax(mirrored))
+        self.own[ACTION_NAMES[a_own]] += 1
+        self.mirrored[ACTION_NAMES[a_mirrored]] += 1
+        self.disagree += a_own != a_mirrored
+        return int(np.argmax(mean))
+
+    def reset(self, seed=None) -> None:
+        self.policy.reset(seed=seed)
+
+    def summary(self) -> dict:
+        total = sum(self.own.values())
+        return {"own_half_actions": {k: round(v / total, 3) for k, v in self.own.most_common()},
+                "mirrored_half_actions": {k: round(v / total, 3) for k, v in self.mirrored.most_common()},
+                "halves_disagree": round(self.disagree / total, 3)}
+
+
 def diagnose(env, policy, seeds: list[int]) -> dict:
     actions: Counter[str] = Counter()
     outcomes: Counter[str] = Counter()
-    at10, at_end = [], []
+    at10, at_end, closest = [], [], []
+    struck: Counter[str] = Counter()
     for s in seeds:
         obs, _ = env.reset(seed=s)
         if hasattr(policy, "reset"):
@@ -39,13 +77,27 @@ def diagnose(env, policy, seeds: list[int]) -> dict:
             if terminated or truncated:
                 break
         outcomes[info["outcome"]] += 1
+        if info["outcome"] == "collision":
+            struck[_struck_body(env.unwrapped.world)] += 1
+        closest.append(min(dist))
         at10.append(dist[min(9, len(dist) - 1)])
         at_end.append(dist[-1])
     env.close()
     total = sum(actions.values())
     return {"outcomes": dict(outcomes), "actions": {k: round(v / total, 3) for k, v in actions.most_common()},
             "distance_at_step10_m": round(float(np.mean(at10)), 2),
-            "distance_at_end_m": round(float(np.mean(at_end)), 2)}
+            "distance_at_end_m": round(float(np.mean(at_end)), 2),
+            "closest_distance_m": round(float(np.mean(closest)), 2), "collided_with": dict(struck)}
+
+
+def _struck_body(world) -> str:
+    """What the UAV touches after a collision: the target, the ground, or an obstacle."""
+    ids = world.uav_contacts()
+    if world.target_id in ids:
+        return "target"
+    if world.ground_id in ids:
+        return "ground"
+    return "obstacle" if ids else "none (out of bounds)"
 
 
 def main(argv: list[str]) -> None:
@@ -55,7 +107,10 @@ def main(argv: list[str]) -> None:
     overrides = {**REFERENCE_ENV, "target_speed_mps": speed}
     seeds = suite_env_seeds("validation", episodes)
     env, policy = model_source(model, overrides)
-    out = {str(model): diagnose(env, policy, seeds)}
+    split = MirrorSplit(policy) if getattr(policy.policy.network, "mirror_symmetric", False) else None
+    out = {str(model): diagnose(env, split or policy, seeds)}
+    if split is not None:
+        out[str(model)]["mirror_split"] = split.summary()
     env, policy = baseline_source("servo", "uav", apply_env_overrides("uav", {}, overrides), "depth", 0)
     out["servo"] = diagnose(env, policy, seeds)
     print(json.dumps(out, indent=1))

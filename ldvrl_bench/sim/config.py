@@ -34,8 +34,9 @@ class RewardConfig:
         normalised_distance_floor: "paper-normalised" only: the centred reward is
             min(1, floor / d_n), i.e. 1/d scaled so that it reaches 1 at d_n = floor (d_n = d / half-diagonal).
         penalty_floor: no non-terminal step is worse than this (collision and loss are -1).
-        collision_reward: reward of a collision / leaving the area.
-        lost_reward: reward of the step on which the target is lost.
+        collision_reward: reward of a collision / leaving the area (-1; any finite value <= penalty_floor:
+            below -1 makes ending an episode cost more than a few bad steps, docs/generalisation.md phase 5).
+        lost_reward: reward of the step on which the target is lost (-1; the same range).
     """
 
     variant: str = "ldvrl"
@@ -66,9 +67,12 @@ class RewardConfig:
         if not -1.0 < self.penalty_floor < 0.0:
             raise ValueError(f"RewardConfig.penalty_floor must be in (-1, 0), got {self.penalty_floor!r}")
         for name in ("collision_reward", "lost_reward"):
+            # at most the floor, so that ending an episode is never cheaper than one bad step; below -1 is
+            # allowed so that ending it can also cost more than flying on (docs/generalisation.md, phase 5)
             v = getattr(self, name)
-            if not -1.0 <= v <= self.penalty_floor:
-                raise ValueError(f"RewardConfig.{name} must be in [-1, penalty_floor], got {v!r}")
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v <= self.penalty_floor):
+                raise ValueError(f"RewardConfig.{name} must be a finite number <= penalty_floor "
+                                 f"({self.penalty_floor}), got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,9 @@ off_center   otherwise                                   max(floor, -d / W)     
 ===========  ==========================================  ==================================
 
 ``d`` is the Euclidean distance in pixels from the box centre to the frame centre. Every non-terminal
-step lies in [-0.9, 1]; collision and loss (-1) are the worst single steps. The "paper" variant is
-Eq. (8) literally (first match in printed order, distances in pixels, 1/d bounded at d >= 1 px).
+step lies in [-0.9, 1]; collision and loss (-1 by default; any value <= the floor) are the worst single
+steps. The "paper" variant is Eq. (8) literally (first match in printed order, distances in pixels, 1/d
+bounded at d >= 1 px).
 
 The "paper-normalised" variant (the third reading) keeps our case order and the height cases, but
 gives the centred and off-centre cases Eq. (8)'s own shapes on a normalised distance

@@ -34,6 +34,26 @@ def test_band_fraction_outside_open_unit_interval(fraction):
         RewardConfig(center_band_fraction=fraction)
 
 
+@pytest.mark.parametrize(("field", "value"), [
+    ("lost_reward", -0.5),  # above the floor (-0.9): losing the target would beat a bad step
+    ("lost_reward", -0.89),
+    ("collision_reward", 0.0),
+    ("collision_reward", float("nan")),
+    ("lost_reward", float("-inf")),
+    ("collision_reward", "-10"),
+])
+def test_terminal_reward_must_be_finite_and_at_most_the_floor(field, value):
+    with pytest.raises(ValueError) as e:
+        RewardConfig(**{field: value})
+    assert str(e.value) == f"RewardConfig.{field} must be a finite number <= penalty_floor (-0.9), got {value!r}"
+
+
+def test_terminal_reward_may_cost_more_than_minus_one():
+    cfg = RewardConfig(lost_reward=-10.0, collision_reward=-0.9)  # -0.9: exactly the floor is allowed
+    assert (cfg.lost_reward, cfg.collision_reward) == (-10.0, -0.9)
+    assert EnvConfig().replace(reward={"lost_reward": -10.0}).reward.lost_reward == -10.0
+
+
 def test_frames_must_fit_in_action_duration():
     with pytest.raises(ValueError, match="action_duration_s"):
         EnvConfig(n_frames=10, frame_interval_s=0.1, action_duration_s=0.5)
