@@ -7,7 +7,8 @@ SPEED_MPS (default 2.5) on the first EPISODES (default 30) validation-seed episo
 outcomes (and what each collision struck: target, obstacle or ground), the share of each action, and the mean
 UAV-target distance 10 steps in, at the end and at its closest (docs/generalisation.md, phases 3-5). For a
 mirror-symmetric model it also prints which action each half of its mean Q (the network on the state, and on the
-mirrored state with the actions mirrored back) would choose alone, and how often the two disagree. Validation seeds only: diagnosing on the test seeds would tune on them.
+mirrored state with the actions mirrored back) would choose alone, and how often the two disagree. Validation
+seeds only: diagnosing on the test seeds would tune on them.
 """
 
 from __future__ import annotations
@@ -107,7 +108,8 @@ def main(argv: list[str]) -> None:
     overrides = {**REFERENCE_ENV, "target_speed_mps": speed}
     seeds = suite_env_seeds("validation", episodes)
     env, policy = model_source(model, overrides)
-    split = MirrorSplit(policy) if getattr(policy.policy.network, "mirror_symmetric", False) else None
+    network = getattr(getattr(policy, "policy", None), "network", None)  # a torch model's Q-network
+    split = MirrorSplit(policy) if getattr(network, "mirror_symmetric", False) else None
     out = {str(model): diagnose(env, split or policy, seeds)}
     if split is not None:
         out[str(model)]["mirror_split"] = split.summary()
