@@ -4,11 +4,11 @@
 
 Flies MODEL (a run's model.pt or a snapshot) and the servo in the suite's reference world with the target at
 SPEED_MPS (default 2.5) on the first EPISODES (default 30) validation-seed episodes, and prints per policy: the
-outcomes (and what each collision struck: target, obstacle or ground), the share of each action, and the mean
-UAV-target distance 10 steps in, at the end and at its closest (docs/generalisation.md, phases 3-5). For a
-mirror-symmetric model it also prints which action each half of its mean Q (the network on the state, and on the
-mirrored state with the actions mirrored back) would choose alone, and how often the two disagree. Validation
-seeds only: diagnosing on the test seeds would tune on them.
+outcomes (and what each collision struck: target, obstacle, ground, or nothing left in contact), the share of each
+action, and the mean UAV-target distance 10 steps in, at the end and at its closest (docs/generalisation.md, phases
+3-5). For a mirror-symmetric model it also prints which action each half of its mean Q (the network on the state,
+and on the mirrored state with the actions mirrored back) would choose alone, and how often the two disagree.
+Validation seeds only: diagnosing on the test seeds would tune on them.
 """
 
 from __future__ import annotations
@@ -92,13 +92,16 @@ def diagnose(env, policy, seeds: list[int]) -> dict:
 
 
 def _struck_body(world) -> str:
-    """What the UAV touches after a collision: the target, the ground, or an obstacle."""
+    """What the UAV touches at the end of a collision step: the target, the ground, or an obstacle.
+
+    The target drives on for the rest of the step after a hit, so "nothing" may be the target (or the UAV
+    sank below the ground between contact checks); leaving the area is its own outcome, not counted here."""
     ids = world.uav_contacts()
     if world.target_id in ids:
         return "target"
     if world.ground_id in ids:
         return "ground"
-    return "obstacle" if ids else "none (out of bounds)"
+    return "obstacle" if ids else "nothing (the target, moved on, or below the ground)"
 
 
 def main(argv: list[str]) -> None:
