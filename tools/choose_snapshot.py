@@ -1,0 +1,110 @@
+"""Choose a run's model on validation seeds: the snapshot-choice rule of docs/generalisation.md (phase 3 on).
+
+    python tools/choose_snapshot.py --record VAL/suite.json [--record VAL2/suite.json ...] [--out choice.json]
+
+Each record is an ``evaluate --suite ... --split validation --run SNAPSHOT ...`` result; several records add
+conditions to the same snapshots (e.g. a condition flown later), and are refused unless they were flown on the
+same split, seeds and episodes per cell with the same ``--env-set``. The rule: the highest mean success over the
+conditions, ties broken by the highest lowest success, then by the highest mean return. Prints one row per
+snapshot (mean, lowest, mean return, each condition's success) and the chosen one; ``--out`` writes the same as
+JSON. Test-split records are refused: choosing on the test seeds would tune on them (docs/generalisation.md,
+"Seeds").
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from pathlib import Path
+from typing import Any
+
+from ldvrl_runtime.fileio import write_json_atomic
+from ldvrl_runtime.provenance import read_json_key, result_record
+
+#: What must be equal between records for their conditions to be read side by side.
+RULES = ("suite", "split", "seeds", "episodes", "env_overrides")
+
+
+def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]]:
+    """The conditions and one row per policy (its success per condition, mean, lowest, mean return), best first.
+
+    Raises:
+        ValueError: no record, a test-split record, records flown under other rules, a condition in two records,
+            or a policy that lacks a condition.
+    """
+    if not records:
+        raise ValueError("give at least one --record")
+    for k, rec in enumerate(records, start=1):
+        if rec.get("split") != "validation":
+            raise ValueError(f"record {k} was flown on the {rec.get('split')!r} split: choose on 'validation' "
+                             "seeds only (choosing on the test seeds would tune on them)")
+        for rule in RULES:
+            if rec.get(rule) != records[0].get(rule):
+                raise ValueError(f"record {k} was flown with another {rule} ({rec.get(rule)!r}) than record 1 "
+                                 f"({records[0].get(rule)!r}): its cells are not the same experiment")
+    success: dict[str, dict[str, float]] = {}
+    returns: dict[str, dict[str, float]] = {}
+    conditions: list[str] = []
+    for k, rec in enumerate(records, start=1):
+        for cond in (c["name"] for c in rec["conditions"]):
+            if cond in conditions:
+                raise ValueError(f"condition {cond!r} is in record {k} and an earlier one: give each condition once")
+            conditions.append(cond)
+        for cell in rec["cells"]:
+            success.setdefault(cell["policy"], {})[cell["condition"]] = float(cell["summary"]["success_rate"])
+            returns.setdefault(cell["policy"], {})[cell["condition"]] = float(cell["summary"]["mean_return"])
+    rows = []
+    for policy, by_cond in success.items():
+        missing = [c for c in conditions if c not in by_cond]
+        if missing:
+            raise ValueError(f"{policy} lacks condition(s) {missing}: fly every snapshot on every condition")
+        rates = [by_cond[c] for c in conditions]
+        rows.append({"policy": policy, "success": {c: by_cond[c] for c in conditions},
+                     "mean": sum(rates) / len(rates), "lowest": min(rates),
+                     "mean_return": sum(returns[policy][c] for c in conditions) / len(conditions)})
+    # rounded: means of k/n rates summed in another order differ in the last bit, and that is a tie
+    rows.sort(key=lambda r: (round(r["mean"], 9), round(r["lowest"], 9), r["mean_return"]), reverse=True)
+    return conditions, rows
+
+
+def markdown(conditions: list[str], rows: list[dict[str, Any]]) -> str:
+    """The rows as a Markdown table, best first, the chosen one in bold."""
+    lines = ["| snapshot | mean | lowest | mean return | " + " | ".join(conditions) + " |",
+             "|---" * (4 + len(conditions)) + "|"]
+    for k, r in enumerate(rows):
+        name = f"**{r['policy']}** (chosen)" if k == 0 else r["policy"]
+        cells = " | ".join(f"{r['success'][c]:.2f}" for c in conditions)
+        lines.append(f"| {name} | {r['mean']:.3f} | {r['lowest']:.2f} | {r['mean_return']:.1f} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--record", action="append", required=True, type=Path,
+                    help="a validation suite.json (repeat to add conditions)")
+    ap.add_argument("--out", type=Path, help="write the table and the choice as JSON here (refused if it exists)")
+    args = ap.parse_args(argv)
+    try:
+        if args.out and args.out.exists():
+            raise ValueError(f"--out {args.out} exists: choose a new path")
+        records = [read_json_key(p, "results", "suite record") for p in args.record]
+        for p, rec in zip(args.record, records, strict=True):
+            if not isinstance(rec, dict) or not all(k in rec for k in ("cells", "conditions", "split")):
+                raise ValueError(f"{p} is not a suite record (no cells, conditions or split)")
+        conditions, rows = score_table(records)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown(conditions, rows), end="")
+    print(f"chosen: {rows[0]['policy']}")
+    if args.out:
+        inputs = [{"path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()} for p in args.record]
+        write_json_atomic(args.out, result_record(
+            "snapshot-choice", {"conditions": conditions, "rows": rows, "chosen": rows[0]["policy"]},
+            config={"records": inputs, "rule": "highest mean success, then highest lowest, then mean return"}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
