@@ -50,6 +50,9 @@ def test_the_rule_orders_by_mean_then_lowest_then_return_across_records(tool):
     assert rows[3]["success"] == {"as-trained": 1.00, "mirrored": 0.75, "speed-1.0": 0.50}
     # without the later condition a leads: (1.00 + 0.75) / 2 = 0.875 > b's and c's 0.825, under d's 1.00
     assert [r["policy"] for r in tool.score_table([FIRST])[1]] == ["d", "a", "b", "c"]
+    # another run's snapshots on the same conditions join the table: e (0.85) ranks under d (1.00), over a
+    other = _record({("e", "as-trained"): (0.90, 5.0), ("e", "mirrored"): (0.80, 5.0)})
+    assert [r["policy"] for r in tool.score_table([FIRST, other])[1]] == ["d", "a", "e", "b", "c"]
 
 
 @pytest.mark.parametrize("records, message", [
@@ -58,7 +61,7 @@ def test_the_rule_orders_by_mean_then_lowest_then_return_across_records(tool):
      "record 1 was flown on the 'test' split: choose on 'validation' seeds only"),
     ([FIRST, _record({("a", "speed-1.0"): (0.5, 1.0)}, episodes=50)],
      "record 2 was flown with another episodes (50) than record 1 (20)"),
-    ([FIRST, _record({("a", "mirrored"): (0.5, 1.0)})], "condition 'mirrored' is in record 2 and an earlier one"),
+    ([FIRST, _record({("a", "mirrored"): (0.5, 1.0)})], "a on 'mirrored' is in record 2 and an earlier one"),
     ([FIRST, _record({("a", "speed-1.0"): (0.5, 1.0)})], "b lacks condition(s) ['speed-1.0']"),
 ])
 def test_records_that_cannot_be_read_side_by_side_are_refused(tool, records, message):

@@ -3,8 +3,9 @@
     python tools/choose_snapshot.py --record VAL/suite.json [--record VAL2/suite.json ...] [--out choice.json]
 
 Each record is an ``evaluate --suite ... --split validation --run SNAPSHOT ...`` result; several records add
-conditions to the same snapshots (e.g. a condition flown later), and are refused unless they were flown on the
-same split, seeds and episodes per cell with the same ``--env-set``. The rule: the highest mean success over the
+conditions to the same snapshots (a condition flown later) or other snapshots (another seed's run, to choose
+between runs), and are refused unless they were flown on the same split, seeds and episodes per cell with the same
+``--env-set``; every snapshot must have every condition. The rule: the highest mean success over the
 conditions, ties broken by the highest lowest success, then by the highest mean return. Prints one row per
 snapshot (mean, lowest, mean return, each condition's success) and the chosen one; ``--out`` writes the same as
 JSON. Test-split records are refused: choosing on the test seeds would tune on them (docs/generalisation.md,
@@ -30,8 +31,8 @@ def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str
     """The conditions and one row per policy (its success per condition, mean, lowest, mean return), best first.
 
     Raises:
-        ValueError: no record, a test-split record, records flown under other rules, a condition in two records,
-            or a policy that lacks a condition.
+        ValueError: no record, a test-split record, records flown under other rules, a cell (policy and
+            condition) in two records, or a policy that lacks a condition.
     """
     if not records:
         raise ValueError("give at least one --record")
@@ -47,14 +48,14 @@ def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str
     returns: dict[str, dict[str, float]] = {}
     conditions: list[str] = []
     for k, rec in enumerate(records, start=1):
-        for cond in (c["name"] for c in rec["conditions"]):
-            if cond in conditions:
-                raise ValueError(f"condition {cond!r} is in record {k} and an earlier one: give each condition once")
-            conditions.append(cond)
+        conditions += [c["name"] for c in rec["conditions"] if c["name"] not in conditions]
         for cell in rec["cells"]:
-            success.setdefault(cell["policy"], {})[cell["condition"]] = float(cell["summary"]["success_rate"])
-            returns.setdefault(cell["policy"], {})[cell["condition"]] = float(cell["summary"]["mean_return"])
-    rows = []
+            policy, cond = cell["policy"], cell["condition"]
+            if cond in success.get(policy, {}):
+                raise ValueError(f"{policy} on {cond!r} is in record {k} and an earlier one: give each cell once")
+            success.setdefault(policy, {})[cond] = float(cell["summary"]["success_rate"])
+            returns.setdefault(policy, {})[cond] = float(cell["summary"]["mean_return"])
+    rows: list[dict[str, Any]] = []
     for policy, by_cond in success.items():
         missing = [c for c in conditions if c not in by_cond]
         if missing:
@@ -82,7 +83,7 @@ def markdown(conditions: list[str], rows: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--record", action="append", required=True, type=Path,
-                    help="a validation suite.json (repeat to add conditions)")
+                    help="a validation suite.json (repeat to add conditions or snapshots)")
     ap.add_argument("--out", type=Path, help="write the table and the choice as JSON here (refused if it exists)")
     args = ap.parse_args(argv)
     try:
@@ -96,13 +97,13 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(markdown(conditions, rows), end="")
-    print(f"chosen: {rows[0]['policy']}")
     if args.out:
         inputs = [{"path": str(p), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()} for p in args.record]
         write_json_atomic(args.out, result_record(
             "snapshot-choice", {"conditions": conditions, "rows": rows, "chosen": rows[0]["policy"]},
             config={"records": inputs, "rule": "highest mean success, then highest lowest, then mean return"}))
+    print(markdown(conditions, rows), end="")
+    print(f"chosen: {rows[0]['policy']}")
     return 0
 
 
