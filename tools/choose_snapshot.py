@@ -31,7 +31,7 @@ def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str
     """The conditions and one row per policy (its success per condition, mean, lowest, mean return), best first.
 
     Raises:
-        ValueError: no record, a test-split record, records flown under other rules, a cell (policy and
+        ValueError: no record or no cell, a test-split record, records flown under other rules, a cell (policy and
             condition) in two records, or a policy that lacks a condition.
     """
     if not records:
@@ -55,6 +55,8 @@ def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str
                 raise ValueError(f"{policy} on {cond!r} is in record {k} and an earlier one: give each cell once")
             success.setdefault(policy, {})[cond] = float(cell["summary"]["success_rate"])
             returns.setdefault(policy, {})[cond] = float(cell["summary"]["mean_return"])
+    if not success:
+        raise ValueError("the records hold no cells: fly some snapshots first")
     rows: list[dict[str, Any]] = []
     for policy, by_cond in success.items():
         missing = [c for c in conditions if c not in by_cond]
