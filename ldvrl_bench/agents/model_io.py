@@ -145,6 +145,65 @@ def mirror_symmetrise_model(src: str | os.PathLike[str], dst: str | os.PathLike[
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
 
 
+def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *,
+                   force: bool = False) -> dict[str, Any]:
+    """Write ``dst``: the uniform average of the Q-network weights of two or more snapshots of one DQN run.
+
+    Why: the greedy policy of a run swings from snapshot to snapshot (docs/generalisation.md, phases 3-6), so
+    one snapshot chosen on a few validation episodes is a noisy draw; snapshots of one run late in training
+    lie near each other in weight space, and their mean (stochastic weight averaging) is one policy that
+    needs no choice among them. Only snapshots of one run are averaged (same run, agent, env and frame
+    configs): two runs' networks share no basin, and their mean is no policy. The file is the latest
+    snapshot's record with the averaged weights; ``derived_from`` names every source, its sha256 and episode.
+
+    Raises:
+        ValueError: fewer than two sources, a source that is no DQN model file or is of another run, a
+            source named twice, or ``dst`` exists (no ``force``) or is a source.
+    """
+    import torch
+
+    from ldvrl_runtime.detectors.model_files import sha256_file
+    from ldvrl_runtime.fileio import check_new_file
+
+    paths, dst_p = [Path(s) for s in srcs], Path(dst)
+    if len(paths) < 2:
+        raise ValueError(f"give two or more snapshots of one run to average (got {len(paths)})")
+    if len({p.resolve() for p in paths}) != len(paths):
+        raise ValueError("a snapshot is named twice: give each once")
+    if dst_p.resolve() in {p.resolve() for p in paths}:
+        raise ValueError(f"--out {dst_p} is one of the source models: name a new file")
+    check_new_file(dst_p, force=force)
+    recs = []
+    for p in paths:
+        _, rec = load_model(p)  # refuses a damaged, unsafe or foreign file by name
+        if rec["algo"] != "dqn":
+            raise ValueError(f"{p} holds a {rec['algo']!r} agent; only DQN snapshots are averaged")
+        recs.append(rec)
+    for p, rec in zip(paths[1:], recs[1:], strict=True):
+        for key in ("agent_config", "run_config", "env_config", "frame_spec"):
+            if rec[key] != recs[0][key]:
+                raise ValueError(f"{p} has another {key} than {paths[0]}: average snapshots of one run only")
+    averaged: dict[str, Any] = {}
+    for name, first in recs[0]["policy"]["q"].items():
+        tensors = [rec["policy"]["q"][name] for rec in recs]
+        if torch.is_floating_point(first):
+            averaged[name] = torch.stack([t.to(torch.float64) for t in tensors]).mean(dim=0).to(first.dtype)
+        elif any(not torch.equal(t, first) for t in tensors[1:]):
+            raise ValueError(f"{name} (a {first.dtype} buffer) differs between the snapshots: it cannot be averaged")
+        else:
+            averaged[name] = first.clone()
+    latest = max(range(len(recs)), key=lambda k: recs[k]["episode"])
+    sources = [{"model": str(p), "sha256": sha256_file(p), "episode": rec["episode"]}
+               for p, rec in zip(paths, recs, strict=True)]
+    out = dict(recs[latest], policy={**recs[latest]["policy"], "q": averaged},
+               derived_from={"models": sources, "change": f"Q-network weights: the uniform mean of {len(paths)} "
+                             "snapshots of one run"})
+    dst_p.parent.mkdir(parents=True, exist_ok=True)
+    save_torch_file(out, dst_p)
+    load_model(dst_p)  # the written file rebuilds
+    return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
+
+
 def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
                evaluation: dict[str, Any] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:

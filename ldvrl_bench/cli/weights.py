@@ -119,6 +119,27 @@ def mirror_symmetrise(
     typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): {model} with mirror_symmetric on")
 
 
+@weights_app.command("average")
+def average(
+    models: list[Path] = typer.Argument(..., help="Two or more snapshots of one DQN run "
+                                        "(RUN/snapshots/model-EPISODE.pt, or its model.pt)."),
+    out: Path = typer.Option(..., help="Destination .pt (a new file)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Write the uniform weight average of snapshots of one DQN run (stochastic weight averaging).
+
+    One policy from the late snapshots of a run, instead of a choice among them on a few validation episodes
+    (docs/generalisation.md, phase 6). Evaluate, export and ship the new file like any model.
+    """
+    from ldvrl_bench.agents.model_io import average_models
+
+    with _named_files():
+        rec = average_models(list(models), out, force=force)
+    episodes = ", ".join(str(m["episode"]) for m in rec["derived_from"]["models"])
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the mean of {len(models)} snapshots "
+               f"(episodes {episodes})")
+
+
 @weights_app.command("verify")
 def verify(
     path: Path = typer.Argument(..., help="A model file: .weights (with --cfg), .cfg, .onnx (YOLO or policy) or .pt."),

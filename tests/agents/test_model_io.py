@@ -86,6 +86,53 @@ def test_a_file_that_is_no_pickle_is_called_damaged_not_unsafe(tmp_path):
     assert str(e.value) == f"model file is not a torch file, or is corrupt or truncated: {p}"
 
 
+def _snapshot(path, fill: float, *, episode: int, seed: int = 0):
+    """A tiny DQN snapshot of run ``seed`` whose every weight and bias is ``fill``."""
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    with torch.no_grad():
+        for p in agent.q.parameters():
+            p.fill_(fill)
+    save_model(path, agent, RunConfig(env="toy", seed=seed), SPEC, episode=episode)
+    return path
+
+
+def test_average_models_writes_the_mean_weights_of_one_runs_snapshots(tmp_path):
+    from ldvrl_bench.agents.model_io import average_models
+    from ldvrl_runtime.detectors.model_files import sha256_file
+
+    srcs = [_snapshot(tmp_path / f"model-{e}.pt", fill, episode=e) for e, fill in ((300, 1.0), (350, 2.0), (400, 6.0))]
+    dst = tmp_path / "avg.pt"
+    info = average_models(srcs, dst)
+    back, rec = load_model(dst)
+    # (1 + 2 + 6) / 3 = 3, in every parameter; the record is the latest snapshot's, its sources named
+    for name, t in back.q.state_dict().items():
+        assert torch.equal(t, torch.full_like(t, 3.0)), name
+    assert rec["episode"] == 400
+    assert [m["episode"] for m in info["derived_from"]["models"]] == [300, 350, 400]
+    assert rec["derived_from"]["models"][1] == {"model": str(srcs[1]), "sha256": sha256_file(srcs[1]), "episode": 350}
+    # refusals, each by name: one source, a source twice, the output a source, an existing output,
+    # another run's snapshot, a DDPG
+    with pytest.raises(ValueError, match=r"give two or more snapshots of one run to average \(got 1\)"):
+        average_models(srcs[:1], tmp_path / "one.pt")
+    with pytest.raises(ValueError, match="a snapshot is named twice"):
+        average_models([srcs[0], srcs[0]], tmp_path / "twice.pt")
+    with pytest.raises(ValueError, match="is one of the source models"):
+        average_models(srcs, srcs[2], force=True)
+    with pytest.raises(ValueError, match="avg.pt exists"):
+        average_models(srcs, dst)
+    other = _snapshot(tmp_path / "other-run.pt", 9.0, episode=300, seed=1)
+    with pytest.raises(ValueError, match="other-run.pt has another run_config than .*model-300.pt: average "
+                                         "snapshots of one run only"):
+        average_models([srcs[0], other], tmp_path / "mixed.pt")
+    from ldvrl_bench.agents.ddpg import DDPGAgent, DDPGConfig
+
+    ddpg = tmp_path / "ddpg.pt"
+    ddpg_agent = DDPGAgent(DDPGConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    save_model(ddpg, ddpg_agent, RunConfig(algo="ddpg", env="toy"), SPEC, episode=1)
+    with pytest.raises(ValueError, match="holds a 'ddpg' agent; only DQN snapshots are averaged"):
+        average_models([ddpg, srcs[0]], tmp_path / "d.pt")
+
+
 def test_mirror_symmetrise_writes_the_same_weights_with_the_flag_on(tmp_path):
     from ldvrl_bench.agents.model_io import mirror_symmetrise_model
     from ldvrl_runtime.detectors.model_files import sha256_file

@@ -176,6 +176,35 @@ def test_cfgs_out_must_be_a_folder(tmp_path):
     assert mine.read_text() == "mine"
 
 
+def test_average_writes_the_mean_of_snapshots_and_refuses_to_overwrite(tmp_path):
+    import torch
+
+    from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+    from ldvrl_bench.agents.model_io import load_model, save_model
+    from ldvrl_bench.agents.networks import NetworkConfig
+    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_runtime.frames import FrameSpec
+
+    spec = FrameSpec(width=32, height=32, n_frames=2)
+    srcs = []
+    for episode, fill in ((500, -1.0), (550, 3.0)):
+        agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), spec)
+        with torch.no_grad():
+            for p in agent.q.parameters():
+                p.fill_(fill)
+        srcs.append(tmp_path / f"model-000{episode}.pt")
+        save_model(srcs[-1], agent, RunConfig(env="toy"), spec, episode)
+    out = tmp_path / "avg.pt"
+    res = runner.invoke(app, ["weights", "average", *map(str, srcs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "the mean of 2 snapshots (episodes 500, 550)" in res.output
+    assert all(torch.equal(t, torch.ones_like(t)) for t in load_model(out)[0].q.state_dict().values())
+    again = runner.invoke(app, ["weights", "average", *map(str, srcs), "--out", str(out)])
+    assert again.exit_code != 0 and "avg.pt exists" in again.output
+    one = runner.invoke(app, ["weights", "average", str(srcs[0]), "--out", str(tmp_path / "one.pt")])
+    assert one.exit_code != 0 and "give two or more snapshots of one run to average (got 1)" in one.output
+
+
 def test_mirror_symmetrise_writes_beside_the_model_and_refuses_to_overwrite(tmp_path):
     from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
     from ldvrl_bench.agents.model_io import load_model, save_model
