@@ -1,23 +1,15 @@
 """tools/choose_snapshot.py: the validation snapshot-choice rule (mean success, then lowest, then mean return) on
 hand-made records whose order is worked out by hand; test-split and mismatched records refused in one line."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from tool_module import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("choose_snapshot", ROOT / "tools" / "choose_snapshot.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["choose_snapshot"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("choose_snapshot")
 
 
 def _record(cells: dict[tuple[str, str], tuple[float, float]], *, split: str = "validation",

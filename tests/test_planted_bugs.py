@@ -7,23 +7,17 @@ these checks cost a few seconds and fail the moment the code moves under an entr
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+from tool_module import load_tool
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def planted():
-    spec = importlib.util.spec_from_file_location("planted_bugs", ROOT / "tools" / "planted_bugs.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["planted_bugs"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("planted_bugs")
 
 
 def test_there_are_the_eleven_bugs_of_issue_9_with_unique_names(planted):

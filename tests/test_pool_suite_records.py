@@ -1,23 +1,16 @@
 """tools/pool_suite_records.py: seeds of one setting pooled across suite records, by hand-counted episodes;
 records flown under other rules, and runs missing or doubled, refused in one line."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from tool_module import load_tool
 
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("pool_suite_records", ROOT / "tools" / "pool_suite_records.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["pool_suite_records"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("pool_suite_records")
 
 
 def _episodes(pattern: str, run: str) -> list[dict]:
