@@ -33,7 +33,7 @@ class RewardConfig:
         center_distance_scale_px: d0 of the centred reward 1 / (1 + d / d0).
         normalised_distance_floor: "paper-normalised" only: the centred reward is
             min(1, floor / d_n), i.e. 1/d scaled so that it reaches 1 at d_n = floor (d_n = d / half-diagonal).
-        penalty_floor: no non-terminal step is worse than this (collision and loss are -1).
+        penalty_floor: no non-terminal step is worse than this (collision and loss: -1 by default).
         collision_reward: reward of a collision / leaving the area (-1; any finite value <= penalty_floor:
             below -1 makes ending an episode cost more than a few bad steps, docs/generalisation.md phase 5).
         lost_reward: reward of the step on which the target is lost (-1; the same range).
