@@ -73,13 +73,13 @@ _CONDITION_LIST = (
 #: Every condition by name, in table order.
 CONDITIONS: dict[str, Condition] = {c.name: c for c in _CONDITION_LIST}
 #: The suite's axes at their reference values: ``EnvConfig``'s defaults, the world the shipped model was trained
-#: in (world 0, path 8L, 1.5 m/s fixed, 40 obstacles 3 m off the path, no beams, no speed change). Every condition
+#: in (world 0, path 8L, 1.5 m/s fixed, 40 obstacles always, 3 m off the path, no beams, no speed change). Every condition
 #: starts from these, then ``--env-set``, then its own overrides, whatever env the flown run was trained in:
 #: without them a domain-randomised run's "as-trained" would be its own randomised training distribution (new
 #: worlds, both paths, 1.0-2.5 m/s) and its "speed-1.0" a jittered 0.57-1.43 m/s, not comparable to anyone's.
 #: The run keeps its own camera, frame stack and action speeds (what its network was built for).
 SUITE_AXES = ("world_seed", "mirror_path", "target_speed_mps", "speed_jitter", "speed_change_step",
-              "speed_change_factor", "n_obstacles", "obstacle_clearance_m", "path_overhangs")
+              "speed_change_factor", "n_obstacles", "obstacle_jitter", "obstacle_clearance_m", "path_overhangs")
 REFERENCE_ENV: dict[str, Any] = {name: getattr(EnvConfig(), name) for name in SUITE_AXES}
 #: Named suites: their conditions and default episodes per condition.
 SUITES: dict[str, tuple[tuple[str, ...], int]] = {
@@ -97,11 +97,15 @@ SELECTION_SEEDS = (0, 1)
 #: "domain-random": a new world every episode, either path direction, target speeds uniform in
 #: 1.0-2.5 m/s (1.75 +- 43%), stereo depth noise and holes, box jitter and misses, 5% dropped frames.
 #: No action latency (a constant delay is a different task, not noise) and the default 40 obstacles.
+#: "domain-random-obstacles": the same, with 20-80 obstacles per episode (50 +- 60%), so that the density of
+#: obstacles-x2 (80) is inside the training distribution instead of twice its only value
+#: (docs/generalisation.md, phase 7).
+_DOMAIN_RANDOM_ENV = {"world_seed": None, "mirror_path": "random", "target_speed_mps": 1.75, "speed_jitter": 0.43}
+_TRAINING_SENSORS = (("stereo_depth", {}), ("box_noise", {}), ("frame_drop", {"drop_prob": 0.05}))
 TRAINING_PRESETS: dict[str, dict[str, Any]] = {
-    "domain-random": {
-        "env_kwargs": {"world_seed": None, "mirror_path": "random", "target_speed_mps": 1.75, "speed_jitter": 0.43},
-        "wrappers": (("stereo_depth", {}), ("box_noise", {}), ("frame_drop", {"drop_prob": 0.05})),
-    },
+    "domain-random": {"env_kwargs": _DOMAIN_RANDOM_ENV, "wrappers": _TRAINING_SENSORS},
+    "domain-random-obstacles": {"env_kwargs": {**_DOMAIN_RANDOM_ENV, "n_obstacles": 50, "obstacle_jitter": 0.6},
+                                "wrappers": _TRAINING_SENSORS},
 }
 
 

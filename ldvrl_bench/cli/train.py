@@ -84,7 +84,8 @@ def train(
                                               "or a Gymnasium id."),
     env_set: list[str] = typer.Option([], "--env-set", help="Env config field, KEY=VALUE (repeatable)."),
     env_preset: str | None = typer.Option(None, "--env-preset", help="Training env preset: domain-random (new "
-                                          "worlds, both paths, 1.0-2.5 m/s, sensor noise; docs/generalisation.md)."),
+                                          "worlds, both paths, 1.0-2.5 m/s, sensor noise; docs/generalisation.md) "
+                                          "or domain-random-obstacles (the same with 20-80 obstacles)."),
     agent_set: list[str] = typer.Option([], "--set", help="Agent config field, KEY=VALUE or network.KEY=VALUE "
                                                           "(repeatable), e.g. --set learning_rate=1e-4."),
     precision: str | None = typer.Option(None, help="Override the preset's update precision: fp32 or bf16."),

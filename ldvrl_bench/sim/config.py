@@ -83,6 +83,9 @@ class EnvConfig:
         area_m: (x, y) size of the rectangular area in metres (paper 4.1: about 11,500 m^2).
         n_obstacles: obstacles scattered from the world seed (boxes, cylinders, spheres, trees); more
             than the area holds (408-480 by world seed for the defaults) is refused when the env is built.
+        obstacle_jitter: fractional randomisation of the obstacle count per episode: each reset draws a count
+            uniformly from round(n_obstacles * (1 - j)) to round(n_obstacles * (1 + j)), inclusive (0 = always
+            ``n_obstacles``, the default, and no draw: the episodes of every other config stay as they were).
         obstacle_clearance_m: minimum gap between an obstacle's footprint and the target's path.
         path_overhangs: beams laid across the target's path above its roof (low branches, gantries:
             sim/world.py ``plan_overhangs``); the target passes under them, the UAV must climb over or
@@ -126,6 +129,7 @@ class EnvConfig:
 
     area_m: tuple[float, float] = (115.0, 100.0)
     n_obstacles: int = 40
+    obstacle_jitter: float = 0.0
     obstacle_clearance_m: float = 3.0
     path_overhangs: int = 0
     world_seed: int | None = 0
@@ -193,10 +197,12 @@ class EnvConfig:
                      "uav_radius_m", "max_altitude_m", "start_distance_m", "start_altitude_m",
                      "target_speed_mps", "path_scale", "speed_change_factor"):
             positive(name)
-        for name in ("obstacle_clearance_m", "speed_jitter", "velocity_time_constant_s", "yaw_time_constant_s"):
+        for name in ("obstacle_clearance_m", "speed_jitter", "obstacle_jitter", "velocity_time_constant_s",
+                     "yaw_time_constant_s"):
             positive(name, allow_zero=True)
-        if self.speed_jitter >= 1.0:
-            raise ValueError(f"EnvConfig.speed_jitter must be in [0, 1), got {self.speed_jitter!r}")
+        for name in ("speed_jitter", "obstacle_jitter"):
+            if getattr(self, name) >= 1.0:
+                raise ValueError(f"EnvConfig.{name} must be in [0, 1), got {getattr(self, name)!r}")
         if not 10.0 <= self.fov_deg <= 170.0:
             raise ValueError(f"EnvConfig.fov_deg must be in [10, 170], got {self.fov_deg!r}")
         if not -89.0 <= self.camera_pitch_deg <= 89.0:
@@ -223,6 +229,12 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.speeds must be an ActionSpeeds, got {type(self.speeds).__name__}")
         if not isinstance(self.reward, RewardConfig):
             raise ValueError(f"EnvConfig.reward must be a RewardConfig, got {type(self.reward).__name__}")
+
+    @property
+    def obstacle_count_range(self) -> tuple[int, int]:
+        """The fewest and most obstacles an episode can have (both ``n_obstacles`` without ``obstacle_jitter``)."""
+        return (round(self.n_obstacles * (1.0 - self.obstacle_jitter)),
+                round(self.n_obstacles * (1.0 + self.obstacle_jitter)))
 
     @property
     def frame_spec(self) -> FrameSpec:

@@ -65,7 +65,8 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
     yawed to face the target. The first observation is the frames captured while it hovers for one
     action duration, during which the target drives on (0.75 m by default). ``info["collided_at_reset"]``
     flags a start that touches an obstacle. The obstacle layout comes from ``world_seed`` (a new one per
-    reset when it is None) and, with ``mirror_path``, the path may be mirrored.
+    reset when it is None), the count from ``n_obstacles`` (drawn per reset within ``obstacle_jitter``;
+    ``len(env.world.obstacles)``) and, with ``mirror_path``, the path may be mirrored.
 
     ## Episode End
     Terminated (``info["outcome"]``): "collision" (the UAV touched the ground, an obstacle or the target),
@@ -120,7 +121,7 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
             obs["seg_frames"] = spaces.Box(-1, np.iinfo(np.int32).max, (n, h, w), np.int32)
         obs["bounding_box"] = spaces.Box(-1.0, np.array([w, h, w, h], np.float32), (4,), np.float32)
         self.observation_space = spaces.Dict(obs)  # type: ignore[assignment]
-        self._worlds: dict[tuple[int, bool], World] = {}
+        self._worlds: dict[tuple[int, bool, int], World] = {}
         self.world: World | None = None
         self.path: TargetPath | None = None
         self._detector: SegMaskDetector | None = None
@@ -142,8 +143,16 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         self._closed = False
         # Too many obstacles must fail here, at make(), not at the first reset: plan the layout of the
         # fixed world (of seed 0 when every reset draws a world) once; it costs ~5 ms for 40 obstacles.
-        plan_obstacles(cfg.area_m, TargetPath(scale=cfg.path_scale, mirrored=cfg.mirror_path == "always"),
-                       cfg.n_obstacles, cfg.obstacle_clearance_m, cfg.world_seed or 0)
+        # With obstacle_jitter the most an episode can draw is what must fit.
+        most = cfg.obstacle_count_range[1]
+        try:
+            plan_obstacles(cfg.area_m, TargetPath(scale=cfg.path_scale, mirrored=cfg.mirror_path == "always"),
+                           most, cfg.obstacle_clearance_m, cfg.world_seed or 0)
+        except ValueError as e:
+            if most == cfg.n_obstacles:
+                raise
+            raise ValueError(f"n_obstacles={cfg.n_obstacles} with obstacle_jitter={cfg.obstacle_jitter:g} draws up to "
+                             f"{most} per episode, and {e}") from None
 
     # -- public properties ----------------------------------------------------------------------------
     @property
@@ -167,7 +176,9 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         rng = self.np_random
         mirrored = cfg.mirror_path == "always" or (cfg.mirror_path == "random" and bool(rng.integers(2)))
         world_seed = cfg.world_seed if cfg.world_seed is not None else int(rng.integers(2**31 - 1))
-        self.world = self._get_world(world_seed, mirrored)
+        low, high = cfg.obstacle_count_range
+        n_obstacles = int(rng.integers(low, high + 1)) if high > low else cfg.n_obstacles  # no draw without jitter
+        self.world = self._get_world(world_seed, mirrored, n_obstacles)
         self.path = self.world.path
         self._detector = SegMaskDetector(target_id=self.world.target_id)
         start = float(rng.uniform(0.0, self.path.length)) if cfg.random_start else 0.0
@@ -257,14 +268,14 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         self._worlds.clear()
         self.world = None
 
-    def _get_world(self, world_seed: int, mirrored: bool) -> World:
-        key = (world_seed, mirrored)
+    def _get_world(self, world_seed: int, mirrored: bool, n_obstacles: int) -> World:
+        key = (world_seed, mirrored, n_obstacles)
         if key not in self._worlds:
-            if self.config.world_seed is None:  # a new world per episode: don't hoard clients
-                self._release_worlds()
             cfg = self.config
+            if cfg.world_seed is None or cfg.obstacle_jitter > 0:  # a new world per episode: don't hoard clients
+                self._release_worlds()
             path = TargetPath(scale=cfg.path_scale, mirrored=mirrored)
-            self._worlds[key] = World(cfg.area_m, path, cfg.n_obstacles, cfg.obstacle_clearance_m, world_seed,
+            self._worlds[key] = World(cfg.area_m, path, n_obstacles, cfg.obstacle_clearance_m, world_seed,
                                       cfg.target_kind, cfg.uav_radius_m, cfg.path_overhangs)
         return self._worlds[key]
 

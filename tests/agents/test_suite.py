@@ -106,7 +106,7 @@ def test_every_condition_starts_from_the_reference_world_whatever_the_run_traine
     # EnvConfig's defaults, written out by hand (docs/generalisation.md, "Conditions")
     assert REFERENCE_ENV == {"world_seed": 0, "mirror_path": "never", "target_speed_mps": 1.5, "speed_jitter": 0.0,
                              "speed_change_step": 0, "speed_change_factor": 1.0, "n_obstacles": 40,
-                             "obstacle_clearance_m": 3.0, "path_overhangs": 0}
+                             "obstacle_jitter": 0.0, "obstacle_clearance_m": 3.0, "path_overhangs": 0}
     calls: list[dict] = []
 
     def fake_evaluate(runs, policy, *, env_overrides=None, env_kwargs=None, **kw):
@@ -272,6 +272,17 @@ def test_domain_random_preset_trains_two_episodes(tmp_path):
     assert (out / "model.pt").is_file()
     msg = one_line_error(runner.invoke(app, ["train", "--env-preset", "chaos", "--out", str(tmp_path / "x")]))
     assert "unknown env preset 'chaos'" in msg
+
+
+def test_obstacle_preset_spans_the_suite_densities_and_nothing_else_of_domain_random_changes():
+    from ldvrl_bench.agents.suite import CONDITIONS, TRAINING_PRESETS
+    from ldvrl_bench.sim import EnvConfig
+
+    base, dense = TRAINING_PRESETS["domain-random"], TRAINING_PRESETS["domain-random-obstacles"]
+    assert dense["wrappers"] == base["wrappers"]
+    assert dense["env_kwargs"] == {**base["env_kwargs"], "n_obstacles": 50, "obstacle_jitter": 0.6}
+    assert EnvConfig(**dense["env_kwargs"]).obstacle_count_range == (20, 80)  # 50 * 0.4 and 50 * 1.6
+    assert CONDITIONS["obstacles-x2"].env_overrides["n_obstacles"] == 80  # the densest condition is inside it
 
 
 def test_a_kept_cell_belongs_to_its_model_file(tmp_path):

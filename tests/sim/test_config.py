@@ -20,6 +20,8 @@ from ldvrl_bench.sim import EnvConfig, RewardConfig, TrackingEnv
         ("area_m", (100.0, -3.0)),
         ("world_seed", -2),
         ("speed_jitter", 1.5),
+        ("obstacle_jitter", 1.0),
+        ("obstacle_jitter", -0.1),
         ("lost_after_steps", 0),
     ],
 )
@@ -52,6 +54,12 @@ def test_terminal_reward_may_cost_more_than_minus_one():
     cfg = RewardConfig(lost_reward=-10.0, collision_reward=-0.9)  # -0.9: exactly the floor is allowed
     assert (cfg.lost_reward, cfg.collision_reward) == (-10.0, -0.9)
     assert EnvConfig().replace(reward={"lost_reward": -10.0}).reward.lost_reward == -10.0
+
+
+@pytest.mark.parametrize(("n", "jitter", "expect"), [(40, 0.0, (40, 40)), (50, 0.6, (20, 80)), (4, 0.25, (3, 5)),
+                                                     (10, 0.99, (0, 20)), (0, 0.5, (0, 0))])
+def test_obstacle_count_range_is_n_times_one_plus_minus_the_jitter(n, jitter, expect):
+    assert EnvConfig(n_obstacles=n, obstacle_jitter=jitter).obstacle_count_range == expect
 
 
 def test_frames_must_fit_in_action_duration():

@@ -431,6 +431,35 @@ def test_new_world_per_episode_when_world_seed_is_none():
         e.close()
 
 
+def test_obstacle_jitter_draws_each_count_of_its_range_per_reset_and_keeps_one_world():
+    """n_obstacles=4, obstacle_jitter=0.25: 3, 4 or 5 obstacles per episode, in one fixed world seed; the env
+    holds one PyBullet world at a time (not one per count), and the same seed gives the same count."""
+    e = TrackingEnv(n_obstacles=4, obstacle_jitter=0.25)
+    try:
+        counts = []
+        for seed in range(12):
+            e.reset(seed=seed)
+            counts.append(len(e.world.obstacles))
+            assert len(e._worlds) == 1
+        assert set(counts) == {3, 4, 5}
+        e.reset(seed=7)
+        assert len(e.world.obstacles) == counts[7]
+    finally:
+        e.close()
+
+
+def test_without_obstacle_jitter_every_episode_has_n_obstacles_and_the_world_is_reused():
+    e = TrackingEnv(n_obstacles=6)
+    try:
+        e.reset(seed=0)
+        first = e.world
+        for seed in (1, 2):
+            e.reset(seed=seed)
+            assert e.world is first and len(e.world.obstacles) == 6
+    finally:
+        e.close()
+
+
 def test_non_default_frame_size_and_depth_range_reach_the_observation_and_the_frame_spec():
     e = TrackingEnv(max_depth_m=10.0, frame_width=64, frame_height=36, n_frames=3, **QUICK)
     try:
@@ -494,3 +523,12 @@ def test_make_refuses_more_obstacles_than_the_area_holds():
                                          r"\(world seed 0, obstacle_clearance_m 1\) before placement stalled; "
                                          r"ask for at most 104$"):
         gym.make(ldvrl_bench.ENV_ID, n_obstacles=1000, area_m=(40.0, 40.0), path_scale=0.3, obstacle_clearance_m=1.0)
+
+
+@pytest.mark.slow
+def test_make_refuses_an_obstacle_jitter_whose_most_does_not_fit():
+    """80 +- 50% draws up to 120 where 104 fit: refused at make(), naming the jitter and the count it reaches."""
+    with pytest.raises(ValueError, match=r"^n_obstacles=80 with obstacle_jitter=0.5 draws up to 120 per episode, and "
+                                         r"n_obstacles=120 does not fit: the 40 x 40 m area held 104 obstacles "):
+        gym.make(ldvrl_bench.ENV_ID, n_obstacles=80, obstacle_jitter=0.5, area_m=(40.0, 40.0), path_scale=0.3,
+                 obstacle_clearance_m=1.0)
