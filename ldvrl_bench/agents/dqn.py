@@ -36,7 +36,7 @@ from ldvrl_bench.agents.common import (
     make_adam,
     prepare_module,
 )
-from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
+from ldvrl_bench.agents.networks import NetworkConfig, QEnsemble, QFunction, QNetwork
 from ldvrl_bench.agents.replay import Batch
 from ldvrl_bench.agents.torch_policy import GreedyActing, TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
@@ -77,6 +77,9 @@ class DQNConfig(OffPolicyConfig):
     """Q(s, a) averaged with Q(mirrored s, mirrored a): frames flipped left-right, box mirrored, right and
     left swapped (departure; no new weights, twice the forward cost; `weights mirror-symmetrise` sets it
     on a trained model)"""
+    ensemble_members: int = 1
+    """Q-networks whose mean Q-value is the policy (departure; > 1 only in a model file `weights ensemble`
+    builds from separately trained runs: training trains one network)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -87,6 +90,9 @@ class DQNConfig(OffPolicyConfig):
         for flag in ("dueling", "mirror_symmetric"):
             if not isinstance(getattr(self, flag), bool):
                 raise ValueError(f"DQNConfig.{flag} must be true or false, got {getattr(self, flag)!r}")
+        if not isinstance(self.ensemble_members, int) or isinstance(self.ensemble_members, bool) \
+                or self.ensemble_members < 1:
+            raise ValueError(f"DQNConfig.ensemble_members must be an integer >= 1, got {self.ensemble_members!r}")
         self.check_positive("learning_rate")
         if not isinstance(self.target_update_interval, int) or self.target_update_interval < 1:
             raise ValueError(f"DQNConfig.target_update_interval must be an integer >= 1, "
@@ -166,9 +172,13 @@ class DQNAgent(GreedyActing):
         self.config = config
         self.spec = spec
         self.n_actions = n_actions
-        self.q = prepare_module(QNetwork(spec, config.network, n_actions, dueling=config.dueling,
-                                         mirror_symmetric=config.mirror_symmetric),
-                                config.channels_last)
+        def q_network() -> QNetwork:
+            return QNetwork(spec, config.network, n_actions, dueling=config.dueling,
+                            mirror_symmetric=config.mirror_symmetric)
+
+        q: QFunction = (q_network() if config.ensemble_members == 1
+                        else QEnsemble([q_network() for _ in range(config.ensemble_members)]))
+        self.q = prepare_module(q, config.channels_last)
         self.target_q = copy.deepcopy(self.q)
         self.target_q.requires_grad_(False)
         self.optimizer = make_adam(self.q.parameters(), config.learning_rate, config.adam_eps, fused_adam)

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from ldvrl_bench.agents.model_io import shipped_evaluation
-from ldvrl_bench.agents.networks import QNetwork
+from ldvrl_bench.agents.networks import QEnsemble, QFunction, QNetwork
 from ldvrl_runtime.actions import ActionSpeeds
 from ldvrl_runtime.detectors.model_files import DIR_MANIFEST_NAME, sha256_file, sidecar_path, update_dir_manifest
 from ldvrl_runtime.fileio import write_bytes_atomic, write_json_atomic
@@ -83,7 +83,7 @@ class LoadedQNetwork:
         record: the model file's saved record (configs, episode).
     """
 
-    net: QNetwork
+    net: QFunction
     spec: FrameSpec
     encoder: str
     algo: str
@@ -148,7 +148,7 @@ def load_q_network(run_or_pt: str | os.PathLike[str]) -> LoadedQNetwork:
     agent, rec = _load_model_fn()(path)
     algo = str(rec.get("algo"))
     net = getattr(agent, "q", None)
-    if algo != "dqn" or not isinstance(net, QNetwork):
+    if algo != "dqn" or not isinstance(net, (QNetwork, QEnsemble)):
         raise ValueError(f"{path} holds a {algo!r} agent; export writes a DQN's Q-network (algo 'dqn')")
     # the stubs omit Module.to(memory_format=...); training may have made it channels_last
     net = copy.deepcopy(net).float().to(memory_format=torch.contiguous_format).eval()  # type: ignore[call-overload]
@@ -171,7 +171,7 @@ def onnx_metadata(spec: FrameSpec, encoder: str, n_actions: int, speeds: ActionS
     }
 
 
-def export_onnx_bytes(net: QNetwork, metadata: dict[str, str], opset: int = OPSET) -> bytes:
+def export_onnx_bytes(net: QFunction, metadata: dict[str, str], opset: int = OPSET) -> bytes:
     """Trace ``net`` to an ONNX model (contract names, dynamic batch) with ``metadata`` attached."""
     import onnx
 
@@ -288,7 +288,7 @@ def states_from_recording(path: str | os.PathLike[str], spec: FrameSpec) -> tupl
 # ---------------------------------------------------------------------------------------------- parity
 
 
-def torch_q_values(net: QNetwork, frames: np.ndarray, bbox: np.ndarray, batch: int = 64) -> np.ndarray:
+def torch_q_values(net: QFunction, frames: np.ndarray, bbox: np.ndarray, batch: int = 64) -> np.ndarray:
     """fp32 torch Q-values of a batch of normalised states."""
     out = []
     with torch.no_grad():
@@ -324,7 +324,7 @@ def action_agreement(q_ref: np.ndarray, q_other: np.ndarray, tie_tolerance: floa
             "near_ties": int(tie.sum()), "disagreements_outside_ties": int((~same & ~tie).sum())}
 
 
-def parity(session: Any, net: QNetwork, frames: np.ndarray, bbox: np.ndarray,
+def parity(session: Any, net: QFunction, frames: np.ndarray, bbox: np.ndarray,
            tolerance: float = DEFAULT_TOLERANCE) -> dict[str, Any]:
     """ORT vs torch on the same states: max |dQ| and argmax agreement; ``ok`` when both pass."""
     q_t = torch_q_values(net, frames, bbox)

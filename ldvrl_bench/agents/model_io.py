@@ -204,6 +204,56 @@ def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[st
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
 
 
+def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *,
+                    force: bool = False) -> dict[str, Any]:
+    """Write ``dst``: a Q-ensemble (:class:`ldvrl_bench.agents.networks.QEnsemble`) of two or more DQN models.
+
+    Why: independently trained seeds of one setting fail on different episodes, and the mean of their
+    Q-values is one policy that needs no choice among them (docs/generalisation.md, phase 7). The members
+    must share what the network is built from (agent config and frame spec; their runs' seeds may differ);
+    the file is the first source's record with ``agent_config.ensemble_members`` set and the members' weights
+    as ``members.K.*``; ``derived_from`` names every source, its sha256, episode and run seed.
+
+    Raises:
+        ValueError: fewer than two sources, a source named twice, a source that is no plain (single-network)
+            DQN model file or whose network differs from the first's, or ``dst`` exists (no ``force``) or is
+            a source.
+    """
+    from ldvrl_runtime.detectors.model_files import sha256_file
+    from ldvrl_runtime.fileio import check_new_file
+
+    paths, dst_p = [Path(s) for s in srcs], Path(dst)
+    if len(paths) < 2:
+        raise ValueError(f"give two or more DQN models to ensemble (got {len(paths)})")
+    if len({p.resolve() for p in paths}) != len(paths):
+        raise ValueError("a model is named twice: give each once")
+    if dst_p.resolve() in {p.resolve() for p in paths}:
+        raise ValueError(f"--out {dst_p} is one of the source models: name a new file")
+    check_new_file(dst_p, force=force)
+    recs = []
+    for p in paths:
+        _, rec = load_model(p)  # refuses a damaged, unsafe or foreign file by name
+        if rec["algo"] != "dqn":
+            raise ValueError(f"{p} holds a {rec['algo']!r} agent; only DQN models are ensembled")
+        if rec["agent_config"].get("ensemble_members", 1) != 1:
+            raise ValueError(f"{p} is already an ensemble: give its single-network members")
+        recs.append(rec)
+    for p, rec in zip(paths[1:], recs[1:], strict=True):
+        for key in ("agent_config", "frame_spec"):
+            if rec[key] != recs[0][key]:
+                raise ValueError(f"{p} has another {key} than {paths[0]}: ensemble models of one setting only")
+    members = {f"members.{k}.{name}": t for k, rec in enumerate(recs) for name, t in rec["policy"]["q"].items()}
+    sources = [{"model": str(p), "sha256": sha256_file(p), "episode": rec["episode"],
+                "seed": rec["run_config"].get("seed")} for p, rec in zip(paths, recs, strict=True)]
+    out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths)},
+               policy={**recs[0]["policy"], "q": members},
+               derived_from={"models": sources, "change": f"Q-ensemble: the mean Q-value of {len(paths)} models"})
+    dst_p.parent.mkdir(parents=True, exist_ok=True)
+    save_torch_file(out, dst_p)
+    load_model(dst_p)  # the written file rebuilds
+    return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
+
+
 def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
                evaluation: dict[str, Any] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:

@@ -272,6 +272,32 @@ class QNetwork(_EncoderHead):
         return value + advantage - advantage.mean(dim=1, keepdim=True)
 
 
+class QEnsemble(nn.Module):
+    """The mean of the Q-values of separately trained Q-networks of one setting (a DQN's ``ensemble_members``).
+
+    Why: independently trained seeds fail on different episodes (docs/generalisation.md, phases 5-7), and
+    the mean of their Q-values is a policy that needs neither a choice among seeds nor shared weights
+    (unlike a weight average of two runs, which is no policy). Its forward cost is the members' sum; the
+    ONNX export is one graph, so the runtime serves it as any Q-network. Members are
+    ``members.0``, ``members.1``, ... in the state dict.
+    """
+
+    def __init__(self, members: Sequence[QNetwork]) -> None:
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"a Q-ensemble needs two or more members, got {len(members)}")
+        self.members = nn.ModuleList(members)
+        # what the export reads of a Q-network
+        self.spec, self.config, self.n_actions = members[0].spec, members[0].config, members[0].n_actions
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(frames, bbox) for m in self.members]).mean(dim=0)
+
+
+#: A DQN's policy network: one Q-network or an ensemble of them (what ``DQNAgent.q`` and the export take).
+QFunction = QNetwork | QEnsemble
+
+
 def mirror_boxes(bbox: torch.Tensor) -> torch.Tensor:
     """Normalised boxes (B, 4) mirrored left-right: (x1, y1, x2, y2) -> (1 - x2, y1, 1 - x1, y2).
 

@@ -73,8 +73,8 @@ _CONDITION_LIST = (
 #: Every condition by name, in table order.
 CONDITIONS: dict[str, Condition] = {c.name: c for c in _CONDITION_LIST}
 #: The suite's axes at their reference values: ``EnvConfig``'s defaults, the world the shipped model was trained
-#: in (world 0, path 8L, 1.5 m/s fixed, 40 obstacles always, 3 m off the path, no beams, no speed change). Every condition
-#: starts from these, then ``--env-set``, then its own overrides, whatever env the flown run was trained in:
+#: in (world 0, path 8L, 1.5 m/s fixed, always 40 obstacles 3 m off the path, no beams, no speed change). Every
+#: condition starts from these, then ``--env-set``, then its own overrides, whatever env the flown run was trained in:
 #: without them a domain-randomised run's "as-trained" would be its own randomised training distribution (new
 #: worlds, both paths, 1.0-2.5 m/s) and its "speed-1.0" a jittered 0.57-1.43 m/s, not comparable to anyone's.
 #: The run keeps its own camera, frame stack and action speeds (what its network was built for).

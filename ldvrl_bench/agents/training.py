@@ -460,6 +460,10 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
             unusable checkpoint (naming the file).
     """
     rc, out = run_config, Path(out_dir)
+    members = getattr(agent_config, "ensemble_members", 1)  # a DQN option
+    if members > 1:  # before any file or env is made
+        raise ValueError(f"ensemble_members={members} is not trained: train one network per seed, then build "
+                         f"the ensemble with `ldvrl-bench weights ensemble`")
     set_torch_threads(rc.torch_threads)
     seed_everything(rc.seed)
     saved = read_run_record(out) if resume else None

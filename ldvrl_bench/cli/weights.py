@@ -140,6 +140,27 @@ def average(
                f"(episodes {episodes})")
 
 
+@weights_app.command("ensemble")
+def ensemble(
+    models: list[Path] = typer.Argument(..., help="Two or more DQN models of one setting (e.g. each seed's chosen "
+                                        "snapshot)."),
+    out: Path = typer.Option(..., help="Destination .pt (a new file)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Write a Q-ensemble: one policy whose Q-values are the mean of the given models' (e.g. three seeds).
+
+    The models must share their network (agent config and frames); the forward cost is their sum
+    (docs/generalisation.md, phase 7). Evaluate, export and ship the new file like any model.
+    """
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    with _named_files():
+        rec = ensemble_models(list(models), out, force=force)
+    seeds = ", ".join(str(m["seed"]) for m in rec["derived_from"]["models"])
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the mean Q of {len(models)} models "
+               f"(run seeds {seeds})")
+
+
 @weights_app.command("verify")
 def verify(
     path: Path = typer.Argument(..., help="A model file: .weights (with --cfg), .cfg, .onnx (YOLO or policy) or .pt."),

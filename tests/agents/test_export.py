@@ -283,3 +283,21 @@ def test_shipped_int8_onnx_matches_its_manifest_and_passed_its_check():
     assert par["ok"] and par["n_states"] >= 200 and par["argmax_agreement"] >= 0.99
     policy = OnnxPolicy(path)
     assert policy.source_sha256 == hashlib.sha256((WEIGHTS / "dqn-depth-stack.pt").read_bytes()).hexdigest()
+
+
+def test_a_q_ensemble_exports_as_one_graph_that_serves_the_members_mean(tmp_path):
+    """`weights ensemble` of two tiny models: the ONNX file's Q-values are the mean of the two sources' own."""
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, b = _tiny_model(tmp_path / "a", seed=3), _tiny_model(tmp_path / "b", seed=4)
+    ensemble_models([a, b], tmp_path / "ens.pt")
+    res = ex.export_model(tmp_path / "ens.pt", tmp_path / "ens.onnx", n_states=20)
+    assert res["parity"]["ok"]
+    x = np.random.default_rng(1).random((2, TOY_SPEC["depth"].channels, 36, 64), dtype=np.float32)
+    box = np.array([[0.1, 0.2, 0.3, 0.4], [-1, -1, -1, -1]], np.float32)
+    (q,) = ex.ort_session(tmp_path / "ens.onnx").run(["q_values"], {"depth_frames": x, "bounding_box": box})
+    with torch.no_grad():
+        members = [ex.load_q_network(p).net(torch.from_numpy(x), torch.from_numpy(box)).numpy() for p in (a, b)]
+    np.testing.assert_allclose(q, (members[0] + members[1]) / 2, atol=1e-5)

@@ -160,3 +160,61 @@ def test_mirror_symmetrise_writes_the_same_weights_with_the_flag_on(tmp_path):
     save_model(ddpg, ddpg_agent, RunConfig(algo="ddpg", env="toy"), SPEC, episode=1)
     with pytest.raises(ValueError, match="holds a 'ddpg' agent"):
         mirror_symmetrise_model(ddpg, tmp_path / "d2.pt")
+
+
+def _constant_q_snapshot(path, q_values, *, seed: int):
+    """A tiny DQN whose every weight is 0 and whose last bias is ``q_values``: Q(s, .) = q_values for any s."""
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    with torch.no_grad():
+        params = list(agent.q.parameters())
+        for p in params:
+            p.zero_()
+        params[-1].copy_(torch.tensor(q_values))
+    save_model(path, agent, RunConfig(env="toy", seed=seed), SPEC, episode=100 + seed)
+    return path
+
+
+def test_ensemble_models_serves_the_mean_q_of_its_members(tmp_path):
+    from ldvrl_bench.agents.model_io import ensemble_models
+    from ldvrl_bench.agents.networks import QEnsemble
+    from ldvrl_runtime.detectors.model_files import sha256_file
+
+    a = _constant_q_snapshot(tmp_path / "s0.pt", [0.0, 0, 0, 0, 0, 0, 0, 3], seed=0)
+    b = _constant_q_snapshot(tmp_path / "s1.pt", [6.0, 0, 0, 0, 0, 0, 0, 0], seed=1)
+    c = _constant_q_snapshot(tmp_path / "s2.pt", [0.0, 0, 0, 0, 0, 0, 3, 6], seed=2)
+    info = ensemble_models([a, b, c], tmp_path / "ens.pt")
+    agent, rec = load_model(tmp_path / "ens.pt")
+    assert isinstance(agent.q, QEnsemble) and rec["agent_config"]["ensemble_members"] == 3
+    frames, bbox = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
+    with torch.no_grad():
+        q = agent.q(frames, bbox)
+    # (0 + 6 + 0) / 3 = 2 for action 0, 3 / 3 = 1 for action 6, (3 + 0 + 6) / 3 = 3 for Hover (7)
+    assert torch.equal(q, torch.tensor([[2.0, 0, 0, 0, 0, 0, 1, 3]] * 2))
+    assert agent.as_policy().act(frames[0].numpy(), bbox[0].numpy()) == 7
+    assert [(m["seed"], m["episode"]) for m in info["derived_from"]["models"]] == [(0, 100), (1, 101), (2, 102)]
+    assert rec["derived_from"]["models"][1]["sha256"] == sha256_file(b)
+    with pytest.raises(ValueError, match=r"give two or more DQN models to ensemble \(got 1\)"):
+        ensemble_models([a], tmp_path / "one.pt")
+    with pytest.raises(ValueError, match="a model is named twice"):
+        ensemble_models([a, a], tmp_path / "twice.pt")
+    with pytest.raises(ValueError, match="is one of the source models"):
+        ensemble_models([a, b], b, force=True)
+    with pytest.raises(ValueError, match="ens.pt exists"):
+        ensemble_models([a, b], tmp_path / "ens.pt")
+    with pytest.raises(ValueError, match="ens.pt is already an ensemble: give its single-network members"):
+        ensemble_models([tmp_path / "ens.pt", a], tmp_path / "nested.pt")
+    wide = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(16,))), SPEC)
+    save_model(tmp_path / "wide.pt", wide, RunConfig(env="toy"), SPEC, episode=1)
+    with pytest.raises(ValueError, match="wide.pt has another agent_config than .*s0.pt: ensemble models of one "
+                                         "setting only"):
+        ensemble_models([a, tmp_path / "wide.pt"], tmp_path / "mixed.pt")
+
+
+def test_an_ensemble_config_is_refused_by_training_before_any_file_is_written(tmp_path):
+    cfg = DQNConfig(network=NetworkConfig(fc_dims=(8,)), ensemble_members=3)
+    with pytest.raises(ValueError, match=r"^ensemble_members=3 is not trained: train one network per seed, then "
+                                         r"build the ensemble with `ldvrl-bench weights ensemble`$"):
+        train(RunConfig(env="toy", episodes=1), cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ValueError, match=r"DQNConfig.ensemble_members must be an integer >= 1, got 0"):
+        DQNConfig(ensemble_members=0)

@@ -205,6 +205,37 @@ def test_average_writes_the_mean_of_snapshots_and_refuses_to_overwrite(tmp_path)
     assert one.exit_code != 0 and "give two or more snapshots of one run to average (got 1)" in one.output
 
 
+def test_ensemble_writes_the_mean_q_of_models_and_refuses_to_overwrite(tmp_path):
+    import torch
+
+    from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+    from ldvrl_bench.agents.model_io import load_model, save_model
+    from ldvrl_bench.agents.networks import NetworkConfig
+    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_runtime.frames import FrameSpec
+
+    spec = FrameSpec(width=32, height=32, n_frames=2)
+    srcs = []
+    for seed, hover_q in ((0, 1.0), (4, 5.0)):
+        agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), spec)
+        with torch.no_grad():
+            params = list(agent.q.parameters())
+            for p in params:
+                p.zero_()
+            params[-1][7] = hover_q  # Q(s, Hover) = hover_q, every other Q 0, whatever s
+        srcs.append(tmp_path / f"seed{seed}.pt")
+        save_model(srcs[-1], agent, RunConfig(env="toy", seed=seed), spec, 300)
+    out = tmp_path / "ens.pt"
+    res = runner.invoke(app, ["weights", "ensemble", *map(str, srcs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "the mean Q of 2 models (run seeds 0, 4)" in res.output
+    with torch.no_grad():
+        q = load_model(out)[0].q(torch.zeros(1, 2, 32, 32), torch.zeros(1, 4))
+    assert q.tolist() == [[0.0] * 7 + [3.0]]  # (1 + 5) / 2
+    again = runner.invoke(app, ["weights", "ensemble", *map(str, srcs), "--out", str(out)])
+    assert again.exit_code != 0 and "ens.pt exists" in again.output
+
+
 def test_mirror_symmetrise_writes_beside_the_model_and_refuses_to_overwrite(tmp_path):
     from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
     from ldvrl_bench.agents.model_io import load_model, save_model
