@@ -100,8 +100,10 @@ SELECTION_SEEDS = (0, 1)
 #: "domain-random-obstacles": the same, with 20-80 obstacles per episode (50 +- 60%), so that the density of
 #: obstacles-x2 (80) is inside the training distribution instead of twice its only value
 #: (docs/generalisation.md, phase 7).
-_DOMAIN_RANDOM_ENV = {"world_seed": None, "mirror_path": "random", "target_speed_mps": 1.75, "speed_jitter": 0.43}
-_TRAINING_SENSORS = (("stereo_depth", {}), ("box_noise", {}), ("frame_drop", {"drop_prob": 0.05}))
+_DOMAIN_RANDOM_ENV: dict[str, Any] = {"world_seed": None, "mirror_path": "random", "target_speed_mps": 1.75,
+                                      "speed_jitter": 0.43}
+_TRAINING_SENSORS: tuple[tuple[str, dict[str, Any]], ...] = (("stereo_depth", {}), ("box_noise", {}),
+                                                             ("frame_drop", {"drop_prob": 0.05}))
 TRAINING_PRESETS: dict[str, dict[str, Any]] = {
     "domain-random": {"env_kwargs": _DOMAIN_RANDOM_ENV, "wrappers": _TRAINING_SENSORS},
     "domain-random-obstacles": {"env_kwargs": {**_DOMAIN_RANDOM_ENV, "n_obstacles": 50, "obstacle_jitter": 0.6},
