@@ -36,7 +36,7 @@ from ldvrl_bench.agents.common import (
     make_adam,
     prepare_module,
 )
-from ldvrl_bench.agents.networks import NetworkConfig, QEnsemble, QFunction, QNetwork
+from ldvrl_bench.agents.networks import ENSEMBLE_RULES, NetworkConfig, QEnsemble, QFunction, QNetwork
 from ldvrl_bench.agents.replay import Batch
 from ldvrl_bench.agents.torch_policy import GreedyActing, TorchPolicy
 from ldvrl_runtime.actions import N_ACTIONS
@@ -80,6 +80,9 @@ class DQNConfig(OffPolicyConfig):
     ensemble_members: int = 1
     """Q-networks whose mean Q-value is the policy (departure; > 1 only in a model file `weights ensemble`
     builds from separately trained runs: training trains one network)"""
+    ensemble_rule: str = "mean"
+    """how an ensemble's members act together: "mean" (the mean Q-value) or "vote" (the action most members
+    rank first, ties by the mean Q); unused with one member"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -93,6 +96,8 @@ class DQNConfig(OffPolicyConfig):
         if not isinstance(self.ensemble_members, int) or isinstance(self.ensemble_members, bool) \
                 or self.ensemble_members < 1:
             raise ValueError(f"DQNConfig.ensemble_members must be an integer >= 1, got {self.ensemble_members!r}")
+        if self.ensemble_rule not in ENSEMBLE_RULES:
+            raise ValueError(f"DQNConfig.ensemble_rule must be one of {ENSEMBLE_RULES}, got {self.ensemble_rule!r}")
         self.check_positive("learning_rate")
         if not isinstance(self.target_update_interval, int) or self.target_update_interval < 1:
             raise ValueError(f"DQNConfig.target_update_interval must be an integer >= 1, "
@@ -177,7 +182,7 @@ class DQNAgent(GreedyActing):
                             mirror_symmetric=config.mirror_symmetric)
 
         q: QFunction = (q_network() if config.ensemble_members == 1
-                        else QEnsemble([q_network() for _ in range(config.ensemble_members)]))
+                        else QEnsemble([q_network() for _ in range(config.ensemble_members)], config.ensemble_rule))
         self.q = prepare_module(q, config.channels_last)
         self.target_q = copy.deepcopy(self.q)
         self.target_q.requires_grad_(False)

@@ -204,25 +204,29 @@ def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[st
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
 
 
-def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *,
+def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *, rule: str = "mean",
                     force: bool = False) -> dict[str, Any]:
     """Write ``dst``: a Q-ensemble (:class:`ldvrl_bench.agents.networks.QEnsemble`) of two or more DQN models.
 
-    Why: independently trained seeds of one setting fail on different episodes, and the mean of their
-    Q-values is one policy that needs no choice among them (docs/generalisation.md, phase 7). The members
-    must share what the network is built from (agent config and frame spec; their runs' seeds may differ);
-    the file is the first source's record with ``agent_config.ensemble_members`` set and the members' weights
-    as ``members.K.*``; ``derived_from`` names every source, its sha256, episode and run seed.
+    Why: independently trained seeds of one setting fail on different episodes, and together (their mean
+    Q-value, or their vote) they are one policy that needs no choice among them (docs/generalisation.md,
+    phase 7). The members must share what the network is built from (agent config and frame spec; their runs'
+    seeds may differ); the file is the first source's record with ``agent_config.ensemble_members`` and
+    ``ensemble_rule`` ("mean" or "vote") set and the members' weights as ``members.K.*``; ``derived_from``
+    names every source, its sha256, episode and run seed.
 
     Raises:
         ValueError: fewer than two sources, a source named twice, a source that is no plain (single-network)
             DQN model file or whose network differs from the first's, or ``dst`` exists (no ``force``) or is
             a source.
     """
+    from ldvrl_bench.agents.networks import ENSEMBLE_RULES
     from ldvrl_runtime.detectors.model_files import sha256_file
     from ldvrl_runtime.fileio import check_new_file
 
     paths, dst_p = [Path(s) for s in srcs], Path(dst)
+    if rule not in ENSEMBLE_RULES:
+        raise ValueError(f"unknown ensemble rule {rule!r}: choose one of {ENSEMBLE_RULES}")
     if len(paths) < 2:
         raise ValueError(f"give two or more DQN models to ensemble (got {len(paths)})")
     if len({p.resolve() for p in paths}) != len(paths):
@@ -245,9 +249,10 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     members = {f"members.{k}.{name}": t for k, rec in enumerate(recs) for name, t in rec["policy"]["q"].items()}
     sources = [{"model": str(p), "sha256": sha256_file(p), "episode": rec["episode"],
                 "seed": rec["run_config"].get("seed")} for p, rec in zip(paths, recs, strict=True)]
-    out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths)},
+    how = {"mean": "the mean Q-value", "vote": "the first-rank vote (ties by the mean Q)"}[rule]
+    out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths), "ensemble_rule": rule},
                policy={**recs[0]["policy"], "q": members},
-               derived_from={"models": sources, "change": f"Q-ensemble: the mean Q-value of {len(paths)} models"})
+               derived_from={"models": sources, "change": f"Q-ensemble of {len(paths)} models: {how}"})
     dst_p.parent.mkdir(parents=True, exist_ok=True)
     save_torch_file(out, dst_p)
     load_model(dst_p)  # the written file rebuilds

@@ -272,26 +272,47 @@ class QNetwork(_EncoderHead):
         return value + advantage - advantage.mean(dim=1, keepdim=True)
 
 
+#: How a Q-ensemble's members choose together (``DQNConfig.ensemble_rule``).
+ENSEMBLE_RULES = ("mean", "vote")
+
+
 class QEnsemble(nn.Module):
-    """The mean of the Q-values of separately trained Q-networks of one setting (a DQN's ``ensemble_members``).
+    """Separately trained Q-networks of one setting acting as one policy (a DQN's ``ensemble_members``).
 
     Why: independently trained seeds fail on different episodes (docs/generalisation.md, phases 5-7), and
-    the mean of their Q-values is a policy that needs neither a choice among seeds nor shared weights
-    (unlike a weight average of two runs, which is no policy). Its forward cost is the members' sum; the
-    ONNX export is one graph, so the runtime serves it as any Q-network. Members are
-    ``members.0``, ``members.1``, ... in the state dict.
+    together they are a policy that needs neither a choice among seeds nor shared weights (unlike a weight
+    average of two runs, which is no policy). ``rule``:
+
+    * "mean": the mean of the members' Q-values.
+    * "vote": the action most members rank first, ties broken by the mean Q. The output is a score, not a
+      Q-value: the number of first-rank votes plus the mean Q rescaled to [0, 0.5] across the actions, so
+      its argmax is the vote's action. Why: where one member values waiting (Hover) and the others value
+      pursuit by a wider margin, the mean pursues; a vote counts each member once (phase 7).
+
+    The forward cost is the members' sum; the ONNX export is one graph, so the runtime serves either rule as
+    any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``, ... in the state dict.
     """
 
-    def __init__(self, members: Sequence[QNetwork]) -> None:
+    def __init__(self, members: Sequence[QNetwork], rule: str = "mean") -> None:
         super().__init__()
         if len(members) < 2:
             raise ValueError(f"a Q-ensemble needs two or more members, got {len(members)}")
+        if rule not in ENSEMBLE_RULES:
+            raise ValueError(f"unknown ensemble rule {rule!r}: choose one of {ENSEMBLE_RULES}")
+        self.rule = rule
         self.members = nn.ModuleList(members)
         # what the export reads of a Q-network
         self.spec, self.config, self.n_actions = members[0].spec, members[0].config, members[0].n_actions
 
     def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m(frames, bbox) for m in self.members]).mean(dim=0)
+        qs = torch.stack([m(frames, bbox) for m in self.members])  # (members, batch, actions)
+        mean = qs.mean(dim=0)
+        if self.rule == "mean":
+            return mean
+        votes = (qs == qs.max(dim=2, keepdim=True).values).to(mean.dtype).sum(dim=0)
+        low = mean.min(dim=1, keepdim=True).values
+        span = (mean.max(dim=1, keepdim=True).values - low).clamp_min(1e-12)
+        return votes + 0.5 * (mean - low) / span
 
 
 #: A DQN's policy network: one Q-network or an ensemble of them (what ``DQNAgent.q`` and the export take).

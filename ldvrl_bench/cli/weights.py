@@ -145,9 +145,11 @@ def ensemble(
     models: list[Path] = typer.Argument(..., help="Two or more DQN models of one setting (e.g. each seed's chosen "
                                         "snapshot)."),
     out: Path = typer.Option(..., help="Destination .pt (a new file)."),
+    rule: str = typer.Option("mean", help="mean (the mean Q-value) or vote (the action most members rank first, "
+                                          "ties by the mean Q)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
 ) -> None:
-    """Write a Q-ensemble: one policy whose Q-values are the mean of the given models' (e.g. three seeds).
+    """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).
 
     The models must share their network (agent config and frames); the forward cost is their sum
     (docs/generalisation.md, phase 7). Evaluate, export and ship the new file like any model.
@@ -155,9 +157,9 @@ def ensemble(
     from ldvrl_bench.agents.model_io import ensemble_models
 
     with _named_files():
-        rec = ensemble_models(list(models), out, force=force)
+        rec = ensemble_models(list(models), out, rule=rule, force=force)
     seeds = ", ".join(str(m["seed"]) for m in rec["derived_from"]["models"])
-    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the mean Q of {len(models)} models "
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the {rule} of {len(models)} models "
                f"(run seeds {seeds})")
 
 

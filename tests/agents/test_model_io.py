@@ -218,3 +218,32 @@ def test_an_ensemble_config_is_refused_by_training_before_any_file_is_written(tm
     assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError, match=r"DQNConfig.ensemble_members must be an integer >= 1, got 0"):
         DQNConfig(ensemble_members=0)
+
+
+def test_a_vote_ensemble_acts_as_most_members_rank_first_and_breaks_ties_by_the_mean(tmp_path):
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    hover = [0.0] * 7 + [1.0]
+    a = _constant_q_snapshot(tmp_path / "a.pt", [9.0] + [0.0] * 7, seed=0)  # ranks MoveRight (0) first
+    b = _constant_q_snapshot(tmp_path / "b.pt", hover, seed=1)  # Hover (7)
+    c = _constant_q_snapshot(tmp_path / "c.pt", hover, seed=2)  # Hover (7)
+    frames, bbox = torch.rand(1, 2, 32, 32), torch.rand(1, 4)
+    ensemble_models([a, b, c], tmp_path / "mean.pt")
+    ensemble_models([a, b, c], tmp_path / "vote.pt", rule="vote")
+    with torch.no_grad():
+        mean_q = load_model(tmp_path / "mean.pt")[0].q(frames, bbox)
+        vote = load_model(tmp_path / "vote.pt")[0].q(frames, bbox)
+    # the mean of 9 and two 0s (3) beats the mean of 0 and two 1s (2/3): the mean pursues MoveRight
+    assert int(mean_q.argmax()) == 0
+    # two votes for Hover, one for MoveRight, plus the mean rescaled to [0, 0.5]: 3 -> 0.5, 2/3 -> 1/9, 0 -> 0
+    assert torch.allclose(vote, torch.tensor([[1.5, 0, 0, 0, 0, 0, 0, 2 + 1 / 9]]))
+    assert load_model(tmp_path / "vote.pt")[1]["agent_config"]["ensemble_rule"] == "vote"
+    # a tie (one vote each): the higher mean Q wins, MoveRight's 4.5 over Hover's 0.5 (2 members)
+    ensemble_models([a, b], tmp_path / "tie.pt", rule="vote")
+    with torch.no_grad():
+        tie = load_model(tmp_path / "tie.pt")[0].q(frames, bbox)
+    assert torch.allclose(tie, torch.tensor([[1.5, 0, 0, 0, 0, 0, 0, 1 + 0.5 / 9]]))
+    with pytest.raises(ValueError, match=r"unknown ensemble rule 'median': choose one of \('mean', 'vote'\)"):
+        ensemble_models([a, b], tmp_path / "median.pt", rule="median")
+    with pytest.raises(ValueError, match=r"DQNConfig.ensemble_rule must be one of \('mean', 'vote'\), got 'max'"):
+        DQNConfig(ensemble_rule="max")

@@ -228,7 +228,7 @@ def test_ensemble_writes_the_mean_q_of_models_and_refuses_to_overwrite(tmp_path)
     out = tmp_path / "ens.pt"
     res = runner.invoke(app, ["weights", "ensemble", *map(str, srcs), "--out", str(out)])
     assert res.exit_code == 0, res.output
-    assert "the mean Q of 2 models (run seeds 0, 4)" in res.output
+    assert "the mean of 2 models (run seeds 0, 4)" in res.output
     with torch.no_grad():
         q = load_model(out)[0].q(torch.zeros(1, 2, 32, 32), torch.zeros(1, 4))
     assert q.tolist() == [[0.0] * 7 + [3.0]]  # (1 + 5) / 2
