@@ -210,14 +210,15 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
 
     Why: independently trained seeds of one setting fail on different episodes, and together (their mean
     Q-value, or their vote) they are one policy that needs no choice among them (docs/generalisation.md,
-    phase 7). The members must share what the network is built from (agent config and frame spec; their runs'
-    seeds may differ); the file is the first source's record with ``agent_config.ensemble_members`` and
-    ``ensemble_rule`` ("mean" or "vote") set and the members' weights as ``members.K.*``; ``derived_from``
-    names every source, its sha256, episode and run seed.
+    phase 7). The members must be seeds of one setting (``training.run_setting``: the same agent, env and
+    wrappers, and the same frames; their seeds, budgets and episodes may differ). The file is the first
+    source's record with ``agent_config.ensemble_members`` and ``ensemble_rule`` ("mean" or "vote") set and
+    the members' weights as ``members.K.*``; ``derived_from`` names every source, its sha256, episode and
+    run seed.
 
     Raises:
         ValueError: fewer than two sources, a source named twice, a source that is no plain (single-network)
-            DQN model file or whose network differs from the first's, or ``dst`` exists (no ``force``) or is
+            DQN model file or of another setting than the first, or ``dst`` exists (no ``force``) or is
             a source.
     """
     from ldvrl_bench.agents.networks import ENSEMBLE_RULES
@@ -242,10 +243,15 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
         if rec["agent_config"].get("ensemble_members", 1) != 1:
             raise ValueError(f"{p} is already an ensemble: give its single-network members")
         recs.append(rec)
+    from ldvrl_bench.agents.training import run_setting
+
+    def setting(rec: dict[str, Any]) -> str:  # THE "seeds of one setting" key (what the suite pools by)
+        return run_setting({"run": rec["run_config"], "agent": rec["agent_config"], "env": rec["env_config"]})[0]
+
     for p, rec in zip(paths[1:], recs[1:], strict=True):
-        for key in ("agent_config", "frame_spec"):
-            if rec[key] != recs[0][key]:
-                raise ValueError(f"{p} has another {key} than {paths[0]}: ensemble models of one setting only")
+        if rec["frame_spec"] != recs[0]["frame_spec"] or setting(rec) != setting(recs[0]):
+            raise ValueError(f"{p} is of another setting than {paths[0]} (its agent, env, wrappers or frames "
+                             f"differ): ensemble seeds of one setting only")
     members = {f"members.{k}.{name}": t for k, rec in enumerate(recs) for name, t in rec["policy"]["q"].items()}
     sources = [{"model": str(p), "sha256": sha256_file(p), "episode": rec["episode"],
                 "seed": rec["run_config"].get("seed")} for p, rec in zip(paths, recs, strict=True)]

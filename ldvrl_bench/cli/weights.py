@@ -151,8 +151,8 @@ def ensemble(
 ) -> None:
     """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).
 
-    The models must share their network (agent config and frames); the forward cost is their sum
-    (docs/generalisation.md, phase 7). Evaluate, export and ship the new file like any model.
+    The models must be seeds of one setting (the same agent, env, wrappers and frames); the forward cost
+    is their sum (docs/generalisation.md, phase 7). Evaluate, export and ship the new file like any model.
     """
     from ldvrl_bench.agents.model_io import ensemble_models
 

@@ -205,9 +205,15 @@ def test_ensemble_models_serves_the_mean_q_of_its_members(tmp_path):
         ensemble_models([tmp_path / "ens.pt", a], tmp_path / "nested.pt")
     wide = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(16,))), SPEC)
     save_model(tmp_path / "wide.pt", wide, RunConfig(env="toy"), SPEC, episode=1)
-    with pytest.raises(ValueError, match="wide.pt has another agent_config than .*s0.pt: ensemble models of one "
-                                         "setting only"):
+    with pytest.raises(ValueError, match=r"wide.pt is of another setting than .*s0.pt \(its agent, env, wrappers or "
+                                         r"frames differ\): ensemble seeds of one setting only"):
         ensemble_models([a, tmp_path / "wide.pt"], tmp_path / "mixed.pt")
+    # the same network trained in another env (here: 20 obstacles, not the default) is another setting too
+    other_env = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    save_model(tmp_path / "env.pt", other_env, RunConfig(env="toy", seed=5), SPEC, episode=1,
+               env_config={"n_obstacles": 20})
+    with pytest.raises(ValueError, match="env.pt is of another setting than"):
+        ensemble_models([a, tmp_path / "env.pt"], tmp_path / "mixed.pt")
 
 
 def test_an_ensemble_config_is_refused_by_training_before_any_file_is_written(tmp_path):
