@@ -2,10 +2,10 @@
 
     python tools/choose_snapshot.py --record VAL/suite.json [--record VAL2/suite.json ...] [--out choice.json]
 
-Each record is an ``evaluate --suite ... --split validation --run SNAPSHOT ...`` result; several records add
-conditions to the same snapshots (a condition flown later) or other snapshots (another seed's run, to choose
-between runs), and are refused unless they were flown on the same split, seeds and episodes per cell with the same
-``--env-set``; every snapshot must have every condition. The rule: the highest mean success over the
+Each record is an ``evaluate --suite ... --split validation --run SNAPSHOT ...`` (or ``validation2``) result;
+several records add conditions to the same snapshots (a condition flown later) or other snapshots (another seed's
+run, to choose between runs), and are refused unless they were flown on the same split, seeds and episodes per
+cell with the same ``--env-set``; every snapshot must have every condition. The rule: the highest mean success over the
 conditions, ties broken by the highest lowest success, then by the highest mean return. Prints one row per
 snapshot (mean, lowest, mean return, each condition's success) and the chosen one; ``--out`` writes the same as
 JSON. Test-split records are refused: choosing on the test seeds would tune on them (docs/generalisation.md,
@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ldvrl_bench.agents.suite import VALIDATION_SPLITS
 from ldvrl_runtime.fileio import write_json_atomic
 from ldvrl_runtime.provenance import read_json_key, result_record
 
@@ -37,9 +38,9 @@ def score_table(records: list[dict[str, Any]]) -> tuple[list[str], list[dict[str
     if not records:
         raise ValueError("give at least one --record")
     for k, rec in enumerate(records, start=1):
-        if rec.get("split") != "validation":
-            raise ValueError(f"record {k} was flown on the {rec.get('split')!r} split: choose on 'validation' "
-                             "seeds only (choosing on the test seeds would tune on them)")
+        if rec.get("split") not in VALIDATION_SPLITS:
+            raise ValueError(f"record {k} was flown on the {rec.get('split')!r} split: choose on validation seeds "
+                             f"only, {list(VALIDATION_SPLITS)} (choosing on the test seeds would tune on them)")
         for rule in RULES:
             if rec.get(rule) != records[0].get(rule):
                 raise ValueError(f"record {k} was flown with another {rule} ({rec.get(rule)!r}) than record 1 "

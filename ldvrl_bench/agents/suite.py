@@ -87,7 +87,11 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
     "smoke": (("as-trained", "on-path", "box-noise", "action-latency"), 2),
 }
 #: The suite's evaluation seeds (see the module docstring); each disjoint from training and selection.
-SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,)}
+#: "validation2" is a second validation set, for a choice that the first's episodes have already informed
+#: (docs/generalisation.md, phase 7): choosing on seeds whose noise earlier choices were fitted to is not clean.
+SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,)}
+#: The seed sets a model may be chosen on (every one but the test set).
+VALIDATION_SPLITS = tuple(k for k in SEED_SETS if k != "test")
 #: Evaluation seeds that selected the shipped model (docs/agents.md): never a suite seed.
 SELECTION_SEEDS = (0, 1)
 
@@ -127,7 +131,7 @@ def suite_conditions(name: str) -> tuple[list[Condition], int]:
 
 
 def suite_env_seeds(split: str, episodes: int) -> list[int]:
-    """The env seeds of ``episodes`` episodes of seed set ``split`` ("validation" or "test")."""
+    """The env seeds of ``episodes`` episodes of seed set ``split`` (a name in ``SEED_SETS``)."""
     if split not in SEED_SETS:
         raise ValueError(f"unknown seed set {split!r}: choose one of {sorted(SEED_SETS)}")
     return eval_env_seeds(SEED_SETS[split], episodes)
@@ -164,7 +168,7 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         runs: run directories or ``.pt`` model files.
         policies: baseline names ("servo", "random").
         episodes: episodes per (policy, condition); default the suite's.
-        split: "test" (report) or "validation" (select).
+        split: "test" (report) or a validation set (select: "validation", "validation2").
         env: env of the baselines (runs use their own).
         env_overrides: ``--env-set`` fields applied over ``REFERENCE_ENV`` and under every condition's own
             overrides.
