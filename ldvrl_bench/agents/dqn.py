@@ -78,8 +78,8 @@ class DQNConfig(OffPolicyConfig):
     left swapped (departure; no new weights, twice the forward cost; `weights mirror-symmetrise` sets it
     on a trained model)"""
     ensemble_members: int = 1
-    """Q-networks whose mean Q-value is the policy (departure; > 1 only in a model file `weights ensemble`
-    builds from separately trained runs: training trains one network)"""
+    """Q-networks that act together as the policy, by ``ensemble_rule`` (departure; > 1 only in a model file
+    `weights ensemble` builds from separately trained runs: training trains one network)"""
     ensemble_rule: str = "mean"
     """how an ensemble's members act together: "mean" (the mean Q-value) or "vote" (the action most members
     rank first, ties by the mean Q); unused with one member"""

@@ -152,7 +152,8 @@ def ensemble(
     """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).
 
     The models must be seeds of one setting (the same agent, env, wrappers and frames); the forward cost
-    is their sum (docs/generalisation.md, phase 7). Evaluate, export and ship the new file like any model.
+    is their sum (docs/generalisation.md, phase 7). Evaluate and export the new file like any model (ONNX:
+    one graph, served by ldvrl-run).
     """
     from ldvrl_bench.agents.model_io import ensemble_models
 
