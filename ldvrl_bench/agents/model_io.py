@@ -145,6 +145,31 @@ def mirror_symmetrise_model(src: str | os.PathLike[str], dst: str | os.PathLike[
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
 
 
+def _dqn_sources(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], force: bool, *, need: str,
+                 item: str, done: str) -> tuple[list[Path], Path, list[dict[str, Any]]]:
+    """The checked sources of a model derived from DQN model files (:func:`average_models`,
+    :func:`ensemble_models`): two or more, each once, none of them the output, which must be new unless
+    ``force``; each loaded (a damaged, unsafe or foreign file refused by name) and a DQN. Returns (source paths,
+    output path, their records); ``need``, ``item`` and ``done`` word the errors."""
+    from ldvrl_runtime.fileio import check_new_file
+
+    paths, dst_p = [Path(s) for s in srcs], Path(dst)
+    if len(paths) < 2:
+        raise ValueError(f"give two or more {need} (got {len(paths)})")
+    if len({p.resolve() for p in paths}) != len(paths):
+        raise ValueError(f"a {item} is named twice: give each once")
+    if dst_p.resolve() in {p.resolve() for p in paths}:
+        raise ValueError(f"--out {dst_p} is one of the source models: name a new file")
+    check_new_file(dst_p, force=force)
+    recs = []
+    for p in paths:
+        _, rec = load_model(p)
+        if rec["algo"] != "dqn":
+            raise ValueError(f"{p} holds a {rec['algo']!r} agent; only DQN {item}s are {done}")
+        recs.append(rec)
+    return paths, dst_p, recs
+
+
 def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *,
                    force: bool = False) -> dict[str, Any]:
     """Write ``dst``: the uniform average of the Q-network weights of two or more snapshots of one DQN run.
@@ -163,22 +188,9 @@ def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[st
     import torch
 
     from ldvrl_runtime.detectors.model_files import sha256_file
-    from ldvrl_runtime.fileio import check_new_file
 
-    paths, dst_p = [Path(s) for s in srcs], Path(dst)
-    if len(paths) < 2:
-        raise ValueError(f"give two or more snapshots of one run to average (got {len(paths)})")
-    if len({p.resolve() for p in paths}) != len(paths):
-        raise ValueError("a snapshot is named twice: give each once")
-    if dst_p.resolve() in {p.resolve() for p in paths}:
-        raise ValueError(f"--out {dst_p} is one of the source models: name a new file")
-    check_new_file(dst_p, force=force)
-    recs = []
-    for p in paths:
-        _, rec = load_model(p)  # refuses a damaged, unsafe or foreign file by name
-        if rec["algo"] != "dqn":
-            raise ValueError(f"{p} holds a {rec['algo']!r} agent; only DQN snapshots are averaged")
-        recs.append(rec)
+    paths, dst_p, recs = _dqn_sources(srcs, dst, force, need="snapshots of one run to average", item="snapshot",
+                                      done="averaged")
     for p, rec in zip(paths[1:], recs[1:], strict=True):
         for key in ("agent_config", "run_config", "env_config", "frame_spec"):
             if rec[key] != recs[0][key]:
@@ -223,26 +235,14 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     """
     from ldvrl_bench.agents.networks import ENSEMBLE_RULES
     from ldvrl_runtime.detectors.model_files import sha256_file
-    from ldvrl_runtime.fileio import check_new_file
 
-    paths, dst_p = [Path(s) for s in srcs], Path(dst)
     if rule not in ENSEMBLE_RULES:
         raise ValueError(f"unknown ensemble rule {rule!r}: choose one of {ENSEMBLE_RULES}")
-    if len(paths) < 2:
-        raise ValueError(f"give two or more DQN models to ensemble (got {len(paths)})")
-    if len({p.resolve() for p in paths}) != len(paths):
-        raise ValueError("a model is named twice: give each once")
-    if dst_p.resolve() in {p.resolve() for p in paths}:
-        raise ValueError(f"--out {dst_p} is one of the source models: name a new file")
-    check_new_file(dst_p, force=force)
-    recs = []
-    for p in paths:
-        _, rec = load_model(p)  # refuses a damaged, unsafe or foreign file by name
-        if rec["algo"] != "dqn":
-            raise ValueError(f"{p} holds a {rec['algo']!r} agent; only DQN models are ensembled")
+    paths, dst_p, recs = _dqn_sources(srcs, dst, force, need="DQN models to ensemble", item="model",
+                                      done="ensembled")
+    for p, rec in zip(paths, recs, strict=True):
         if rec["agent_config"].get("ensemble_members", 1) != 1:
             raise ValueError(f"{p} is already an ensemble: give its single-network members")
-        recs.append(rec)
     from ldvrl_bench.agents.training import run_setting
 
     def setting(rec: dict[str, Any]) -> str:  # THE "seeds of one setting" key (what the suite pools by)
