@@ -81,8 +81,9 @@ class DQNConfig(OffPolicyConfig):
     """Q-networks that act together as the policy, by ``ensemble_rule`` (departure; > 1 only in a model file
     `weights ensemble` builds from separately trained runs: training trains one network)"""
     ensemble_rule: str = "mean"
-    """how an ensemble's members act together: "mean" (the mean Q-value) or "vote" (the action most members
-    rank first, ties by the mean Q); unused with one member"""
+    """how an ensemble's members act together: "mean" (the mean Q-value), "vote" (the action most members
+    rank first, ties by the mean Q) or "cautious" (the vote, but Hover wherever any member ranks it first);
+    unused with one member"""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -224,7 +224,7 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     Q-value, or their vote) they are one policy that needs no choice among them (docs/generalisation.md,
     phase 7). The members must be seeds of one setting (``training.run_setting``: the same agent, env and
     wrappers, and the same frames; their seeds, budgets and episodes may differ). The file is the first
-    source's record with ``agent_config.ensemble_members`` and ``ensemble_rule`` ("mean" or "vote") set and
+    source's record with ``agent_config.ensemble_members`` and ``ensemble_rule`` ("mean", "vote" or "cautious") set and
     the members' weights as ``members.K.*``; ``derived_from`` names every source, its sha256, episode and
     run seed.
 
@@ -255,7 +255,8 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     members = {f"members.{k}.{name}": t for k, rec in enumerate(recs) for name, t in rec["policy"]["q"].items()}
     sources = [{"model": str(p), "sha256": sha256_file(p), "episode": rec["episode"],
                 "seed": rec["run_config"].get("seed")} for p, rec in zip(paths, recs, strict=True)]
-    how = {"mean": "the mean Q-value", "vote": "the first-rank vote (ties by the mean Q)"}[rule]
+    how = {"mean": "the mean Q-value", "vote": "the first-rank vote (ties by the mean Q)",
+           "cautious": "the first-rank vote (ties by the mean Q), Hover where any member ranks it first"}[rule]
     out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths), "ensemble_rule": rule},
                policy={**recs[0]["policy"], "q": members},
                derived_from={"models": sources, "change": f"Q-ensemble of {len(paths)} models: {how}"})
@@ -265,38 +266,61 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
 
 
-def ship_model(run_dir: str | os.PathLike[str], weights_dir: str | os.PathLike[str], name: str,
+def ship_model(run_dir: str | os.PathLike[str] | None, weights_dir: str | os.PathLike[str], name: str,
                evaluation: dict[str, Any] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
     ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
 
     Args:
+        run_dir: the training run; None ships a *derived* model (``model_file`` written by ``weights
+            ensemble``, ``average`` or ``mirror-symmetrise``: it belongs to no one run), whose ``NAME.json``
+            keeps the file's own configs and its ``derived_from`` (every source model and its sha256) in
+            place of a run's ``config.json`` and ``summary.json``.
         model_file: ship this model of the run instead of its final ``model.pt`` (a policy snapshot,
             ``snapshots/model-EPISODE.pt``, chosen on validation seeds); it must lie inside the run.
         evaluation: what the model was measured to do (e.g. :func:`ldvrl_bench.agents.suite.policy_evaluation`),
             kept in ``NAME.json`` under ``evaluation``; ``ldvrl-bench export`` copies it into the ONNX sidecar.
 
     Raises:
-        ValueError: if the run has no model/config or ``name`` is not a plain file stem.
+        ValueError: if the run has no model/config, a model without a run is not a derived one, or ``name``
+            is not a plain file stem.
     """
-    run, wd = Path(run_dir), Path(weights_dir)
+    wd = Path(weights_dir)
     if not name or "/" in name or name.startswith("."):
         raise ValueError(f"name must be a plain file stem like 'dqn-depth-stack', got {name!r}")
-    model, cfg = (run / "model.pt" if model_file is None else Path(model_file)), run / "config.json"
-    if model_file is not None and run.resolve() not in Path(model_file).resolve().parents:
-        raise ValueError(f"--model {model_file} is not a file of the run {run}")
-    for p in (model, cfg):
-        if not p.is_file():
-            raise ValueError(f"cannot ship {run}: {p} does not exist")
-    load_model(model)  # refuse a damaged model
+    if run_dir is None:
+        if model_file is None:
+            raise ValueError("give a training run, or a derived model file (weights ensemble/average) to ship")
+        model = Path(model_file)
+        if not model.is_file():
+            raise ValueError(f"cannot ship {model}: it does not exist")
+        rec = load_model(model)[1]  # refuses a damaged model
+        if "derived_from" not in rec:
+            raise ValueError(f"{model} is one training run's model, not a derived one: give its run too")
+        record: dict[str, Any] = {
+            "source_run": None, "source_model": str(model), "derived_from": rec["derived_from"],
+            # shaped as a run's config.json (its "config" block), so a reader finds one layout in either sidecar
+            "config": {"kind": "derived-model", "config": {"run": rec["run_config"], "agent": rec["agent_config"],
+                                                           "env": rec.get("env_config")}},
+            "summary": None}
+    else:
+        run = Path(run_dir)
+        model, cfg = (run / "model.pt" if model_file is None else Path(model_file)), run / "config.json"
+        if model_file is not None and run.resolve() not in Path(model_file).resolve().parents:
+            raise ValueError(f"--model {model_file} is not a file of the run {run}")
+        for p in (model, cfg):
+            if not p.is_file():
+                raise ValueError(f"cannot ship {run}: {p} does not exist")
+        load_model(model)  # refuse a damaged model
+        summary = run / "summary.json"
+        record = {"source_run": str(run), "source_model": str(model),
+                  "config": json.loads(cfg.read_text(encoding="utf-8")),
+                  "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
     wd.mkdir(parents=True, exist_ok=True)
     dst_model, dst_cfg = wd / f"{name}.pt", wd / f"{name}.json"
     with open(model, "rb") as src, atomic_open(dst_model, "wb") as dst:
         shutil.copyfileobj(src, dst)
-    summary = run / "summary.json"
-    record = {"source_run": str(run), "source_model": str(model), "config": json.loads(cfg.read_text(encoding="utf-8")),
-              "summary": json.loads(summary.read_text(encoding="utf-8")) if summary.is_file() else None}
     if evaluation is not None:  # tied to these exact bytes: export copies it only for a model of this sha256
         from ldvrl_runtime.detectors.model_files import sha256_file
 

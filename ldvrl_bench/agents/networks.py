@@ -36,7 +36,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ldvrl_runtime.actions import MIRRORED_ACTION, N_ACTIONS
+from ldvrl_runtime.actions import MIRRORED_ACTION, N_ACTIONS, Action
 from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.frames import FrameSpec
 
@@ -273,7 +273,7 @@ class QNetwork(_EncoderHead):
 
 
 #: How a Q-ensemble's members choose together (``DQNConfig.ensemble_rule``).
-ENSEMBLE_RULES = ("mean", "vote")
+ENSEMBLE_RULES = ("mean", "vote", "cautious")
 
 
 class QEnsemble(nn.Module):
@@ -288,6 +288,9 @@ class QEnsemble(nn.Module):
       Q-value: the number of first-rank votes plus the mean Q rescaled to [0, 0.5] across the actions, so
       its argmax is the vote's action. Why: where one member values waiting (Hover) and the others value
       pursuit by a wider margin, the mean pursues; a vote counts each member once (phase 7).
+    * "cautious": the vote, except Hover wherever any member ranks it first (Hover's score is then raised
+      above every vote count). Why: behind a slow target each member waits in its own states, and a vote
+      still outvotes the one that waits, so the ensemble closes in and loses the target (phase 8).
 
     The forward cost is the members' sum; the ONNX export is one graph, so the runtime serves either rule as
     any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``, ... in the state dict.
@@ -309,10 +312,16 @@ class QEnsemble(nn.Module):
         mean = qs.mean(dim=0)
         if self.rule == "mean":
             return mean
-        votes = (qs == qs.max(dim=2, keepdim=True).values).to(mean.dtype).sum(dim=0)
+        first = (qs == qs.max(dim=2, keepdim=True).values).to(mean.dtype)  # (members, batch, actions): 1 = ranked first
         low = mean.min(dim=1, keepdim=True).values
         span = (mean.max(dim=1, keepdim=True).values - low).clamp_min(1e-12)
-        return votes + 0.5 * (mean - low) / span
+        score = first.sum(dim=0) + 0.5 * (mean - low) / span
+        if self.rule == "vote":
+            return score
+        # "cautious": any member's first-rank Hover lifts Hover by more than the largest vote count (members)
+        hover = torch.zeros(self.n_actions, dtype=mean.dtype)
+        hover[int(Action.HOVER)] = float(len(self.members))
+        return score + first[:, :, int(Action.HOVER)].amax(dim=0, keepdim=True).T * hover
 
 
 #: A DQN's policy network: one Q-network or an ensemble of them (what ``DQNAgent.q`` and the export take).

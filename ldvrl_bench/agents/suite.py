@@ -88,8 +88,10 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 }
 #: The suite's evaluation seeds (see the module docstring); each disjoint from training and selection.
 #: "validation2" is a second validation set, for a choice that the first's episodes have already informed
-#: (docs/generalisation.md, phase 7): choosing on seeds whose noise earlier choices were fitted to is not clean.
-SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,)}
+#: (docs/generalisation.md, phase 7): choosing on seeds whose noise earlier choices were fitted to is not clean;
+#: "validation3" the same for a choice that validation2 has informed (phase 8).
+SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,),
+                                         "validation3": (400,)}
 #: The seed sets a model may be chosen on (every one but the test set).
 VALIDATION_SPLITS = tuple(k for k in SEED_SETS if k != "test")
 #: Evaluation seeds that selected the shipped model (docs/agents.md): never a suite seed.
@@ -168,7 +170,7 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         runs: run directories or ``.pt`` model files.
         policies: baseline names ("servo", "random").
         episodes: episodes per (policy, condition); default the suite's.
-        split: "test" (report) or a validation set (select: "validation", "validation2").
+        split: "test" (report) or a validation set (select: "validation", "validation2", "validation3").
         env: env of the baselines (runs use their own).
         env_overrides: ``--env-set`` fields applied over ``REFERENCE_ENV`` and under every condition's own
             overrides.

@@ -46,11 +46,13 @@ def export(
 
 
 def ship_agent(
-    run: Path = typer.Option(..., "--run", help="A finished training run folder (its model.pt and config.json)."),
+    run: Path | None = typer.Option(None, "--run", help="A finished training run folder (its model.pt and "
+                                                         "config.json); leave it out to ship a derived --model."),
     name: str = typer.Option("dqn-depth-stack", "--name", help="File stem in weights/ (default: the shipped DQN's)."),
     model: Path | None = typer.Option(None, "--model", help="Ship this model file of the run instead of its final "
                                                             "model.pt, e.g. a snapshot chosen on validation seeds "
-                                                            "(RUN/snapshots/model-EPISODE.pt)."),
+                                                            "(RUN/snapshots/model-EPISODE.pt); without --run, a "
+                                                            "model `weights ensemble` or `weights average` wrote."),
     suite: Path | None = typer.Option(None, "--suite", help="A suite result (evaluate --suite ... --out DIR: DIR "
                                                             "or DIR/suite.json) that flew this run; its cells go "
                                                             "into the sidecar."),
@@ -62,13 +64,16 @@ def ship_agent(
 ) -> None:
     """Ship a trained agent: weights/NAME.pt + NAME.json (run config, training summary and, with --suite, the
     suite result it was measured with), sha256s in weights/manifest.json. --model ships one of the run's
-    snapshots instead of its final model. `ldvrl-bench export --run
-    weights/NAME.pt` then carries that result into the ONNX sidecar."""
+    snapshots instead of its final model, or, without --run, a model derived from several runs (a `weights
+    ensemble`), whose sources go into NAME.json. `ldvrl-bench export --run weights/NAME.pt` then carries
+    that result into the ONNX sidecar."""
     from ldvrl_bench.agents.model_io import ship_model
     from ldvrl_bench.agents.suite import policy_evaluation
     from ldvrl_runtime import paths
 
-    if not (run / "model.pt").is_file() or not (run / "config.json").is_file():
+    if run is None and model is None:
+        raise ValueError("give --run RUN (a training run) or --model FILE (a model derived from several runs)")
+    if run is not None and (not (run / "model.pt").is_file() or not (run / "config.json").is_file()):
         raise ValueError(f"--run {run} is not a finished training run (needs model.pt and config.json)")
     if model is not None and not model.is_file():
         raise ValueError(f"--model {model} does not exist")

@@ -145,8 +145,9 @@ def ensemble(
     models: list[Path] = typer.Argument(..., help="Two or more DQN models of one setting (e.g. each seed's chosen "
                                         "snapshot)."),
     out: Path = typer.Option(..., help="Destination .pt (a new file)."),
-    rule: str = typer.Option("mean", help="mean (the mean Q-value) or vote (the action most members rank first, "
-                                          "ties by the mean Q)."),
+    rule: str = typer.Option("mean", help="mean (the mean Q-value), vote (the action most members rank first, "
+                                          "ties by the mean Q) or cautious (the vote, but Hover wherever any "
+                                          "member ranks it first)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
 ) -> None:
     """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).

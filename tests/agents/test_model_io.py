@@ -249,7 +249,36 @@ def test_a_vote_ensemble_acts_as_most_members_rank_first_and_breaks_ties_by_the_
     with torch.no_grad():
         tie = load_model(tmp_path / "tie.pt")[0].q(frames, bbox)
     assert torch.allclose(tie, torch.tensor([[1.5, 0, 0, 0, 0, 0, 0, 1 + 0.5 / 9]]))
-    with pytest.raises(ValueError, match=r"unknown ensemble rule 'median': choose one of \('mean', 'vote'\)"):
+    with pytest.raises(ValueError, match=r"unknown ensemble rule 'median': choose one of \('mean', 'vote', "
+                                         r"'cautious'\)"):
         ensemble_models([a, b], tmp_path / "median.pt", rule="median")
-    with pytest.raises(ValueError, match=r"DQNConfig.ensemble_rule must be one of \('mean', 'vote'\), got 'max'"):
+    with pytest.raises(ValueError, match=r"DQNConfig.ensemble_rule must be one of \('mean', 'vote', 'cautious'\), "
+                                         r"got 'max'"):
         DQNConfig(ensemble_rule="max")
+
+
+def test_a_cautious_ensemble_hovers_where_any_member_ranks_hover_first_and_votes_elsewhere(tmp_path):
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    right = [9.0] + [0.0] * 7  # ranks MoveRight (0) first
+    a = _constant_q_snapshot(tmp_path / "a.pt", right, seed=0)
+    b = _constant_q_snapshot(tmp_path / "b.pt", right, seed=1)
+    c = _constant_q_snapshot(tmp_path / "c.pt", [0.0] * 7 + [1.0], seed=2)  # Hover (7)
+    d = _constant_q_snapshot(tmp_path / "d.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=3)  # MoveUp (2)
+    frames, bbox = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
+    ensemble_models([a, b, c], tmp_path / "vote.pt", rule="vote")
+    ensemble_models([a, b, c], tmp_path / "cautious.pt", rule="cautious")
+    with torch.no_grad():
+        vote = load_model(tmp_path / "vote.pt")[0].q(frames, bbox)
+        cautious = load_model(tmp_path / "cautious.pt")[0].q(frames, bbox)
+    # means: MoveRight 6, Hover 1/3, the rest 0 -> rescaled 0.5, 1/36, 0; votes: MoveRight 2, Hover 1
+    assert torch.allclose(vote, torch.tensor([[2.5, 0, 0, 0, 0, 0, 0, 1 + 1 / 36]] * 2))
+    # the one Hover vote lifts Hover by the member count (3): 4 + 1/36 beats MoveRight's 2.5, on every row
+    assert torch.allclose(cautious, torch.tensor([[2.5, 0, 0, 0, 0, 0, 0, 4 + 1 / 36]] * 2))
+    assert load_model(tmp_path / "cautious.pt")[1]["derived_from"]["change"].endswith(
+        "Hover where any member ranks it first")
+    # no member ranks Hover first: the cautious rule is the vote (MoveRight 2 votes, MoveUp 1)
+    ensemble_models([a, b, d], tmp_path / "no-hover.pt", rule="cautious")
+    with torch.no_grad():
+        no_hover = load_model(tmp_path / "no-hover.pt")[0].q(frames[:1], bbox[:1])
+    assert torch.allclose(no_hover, torch.tensor([[2.5, 0, 1 + 0.5 * (2 / 3) / 6, 0, 0, 0, 0, 0]]))

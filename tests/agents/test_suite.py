@@ -60,16 +60,17 @@ def test_each_condition_builds_and_runs_one_step(name):
 def test_seed_sets_are_disjoint_from_training_selection_and_each_other():
     n = 5_000
     test, val = set(suite_env_seeds("test", n)), set(suite_env_seeds("validation", n))
-    val2 = set(suite_env_seeds("validation2", n))
+    val2, val3 = set(suite_env_seeds("validation2", n)), set(suite_env_seeds("validation3", n))
     selection = set(eval_env_seeds(SELECTION_SEEDS, n))
-    assert len(test) == len(val) == len(val2) == n
+    assert len(test) == len(val) == len(val2) == len(val3) == n
     assert not test & val and not test & selection and not val & selection
-    assert not val2 & (test | val | selection)
-    assert all(s % 2 == 1 for s in test | val | val2)  # training env seeds are all even
-    assert SEED_SETS == {"validation": (100,), "test": (200,), "validation2": (300,)}
+    assert not val2 & (test | val | selection) and not val3 & (test | val | val2 | selection)
+    assert all(s % 2 == 1 for s in test | val | val2 | val3)  # training env seeds are all even
+    assert SEED_SETS == {"validation": (100,), "test": (200,), "validation2": (300,), "validation3": (400,)}
     # by hand: eval_env_seed(200, 0) = 2 * 200 * 1_000_003 + 1, and 2 * 300 * 1_000_003 + 1
     assert suite_env_seeds("test", 2) == [400_001_201, 400_001_203]
     assert suite_env_seeds("validation2", 1) == [600_001_801]
+    assert suite_env_seeds("validation3", 2) == [800_002_401, 800_002_403]
     with pytest.raises(ValueError, match="unknown seed set 'train'"):
         suite_env_seeds("train", 1)
 

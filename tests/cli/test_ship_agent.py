@@ -165,3 +165,46 @@ def test_ship_agent_bad_inputs_are_one_line_and_write_nothing(tmp_path, case):
         line = one_line_error(runner.invoke(app, ["ship-agent", "--run", str(tmp_path), "--weights-dir", str(wd)]))
         assert line == f"error: --run {tmp_path} is not a finished training run (needs model.pt and config.json)"
     assert not wd.exists()
+
+
+def test_ship_agent_ships_an_ensemble_without_a_run_and_keeps_its_sources(tmp_path):
+    """A `weights ensemble` belongs to no one run: --model alone ships it, NAME.json names every member by
+    its sha256 (derived_from) and keeps the file's own configs, and the suite result goes with it."""
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    members = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        members.append(tmp_path / f"m{seed}.pt")
+        save_model(members[-1], DQNAgent(DQNConfig(network=NET), SPEC), RunConfig(env="toy", seed=seed), SPEC,
+                   episode=10 + seed)
+    ens = tmp_path / "ens.pt"
+    ensemble_models(members, ens, rule="vote")
+    wd = tmp_path / "weights"
+    res = runner.invoke(app, ["ship-agent", "--model", str(ens), "--name", "dqn-x", "--suite",
+                              str(_suite(tmp_path, str(ens))), "--weights-dir", str(wd)])
+    assert res.exit_code == 0, res.output
+    assert (wd / "dqn-x.pt").read_bytes() == ens.read_bytes()
+    side = json.loads((wd / "dqn-x.json").read_text())
+    assert side["source_run"] is None and side["source_model"] == str(ens) and side["summary"] is None
+    assert [m["sha256"] for m in side["derived_from"]["models"]] == [
+        hashlib.sha256(m.read_bytes()).hexdigest() for m in members]
+    assert [m["episode"] for m in side["derived_from"]["models"]] == [10, 11]
+    cfg = side["config"]["config"]  # the layout of a run's config.json
+    assert side["config"]["kind"] == "derived-model" and cfg["run"]["algo"] == "dqn"
+    assert cfg["agent"]["ensemble_members"] == 2 and cfg["agent"]["ensemble_rule"] == "vote"
+    assert cfg["run"]["seed"] == 0 and side["evaluation"]["conditions"]["mirrored"]["success_rate"] == 0.94
+    assert ex.export_model(wd / "dqn-x.pt", wd / "dqn-x.onnx", n_states=5)["evaluation"] == side["evaluation"]
+
+
+@pytest.mark.parametrize("case", ["neither", "plain-model"])
+def test_ship_agent_without_a_run_needs_a_derived_model(tmp_path, case):
+    wd = tmp_path / "weights"
+    if case == "neither":
+        line = one_line_error(runner.invoke(app, ["ship-agent", "--weights-dir", str(wd)]))
+        assert line == "error: give --run RUN (a training run) or --model FILE (a model derived from several runs)"
+    else:  # one run's snapshot, given without its run: its config.json and summary would be lost
+        model = _run(tmp_path) / "model.pt"
+        line = one_line_error(runner.invoke(app, ["ship-agent", "--model", str(model), "--weights-dir", str(wd)]))
+        assert line == f"error: {model} is one training run's model, not a derived one: give its run too"
+    assert not wd.exists()
