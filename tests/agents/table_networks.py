@@ -68,3 +68,21 @@ def hand_batch(states: list[int], actions: np.ndarray, rewards: list[float], ter
                  rewards=np.asarray(rewards, np.float32), terminated=np.asarray(terminated, np.float32),
                  next_frames=frames_of(next_states), next_bbox=np.zeros((n, 4), np.float32),
                  indices=np.arange(n, dtype=np.int64))
+
+
+def constant_q_model(path, q_values, *, seed: int, spec):
+    """A tiny DQN model file whose every weight is 0 and whose last bias is ``q_values``: Q(s, .) = q_values for
+    any s (the run seed only names the file's run, as a member of an ensemble needs)."""
+    from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
+    from ldvrl_bench.agents.model_io import save_model
+    from ldvrl_bench.agents.networks import NetworkConfig
+    from ldvrl_bench.agents.training import RunConfig
+
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), spec)
+    with torch.no_grad():
+        params = list(agent.q.parameters())
+        for p in params:
+            p.zero_()
+        params[-1].copy_(torch.tensor(q_values))
+    save_model(path, agent, RunConfig(env="toy", seed=seed), spec, episode=100 + seed)
+    return path

@@ -11,6 +11,7 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from table_networks import constant_q_model
 from typer.testing import CliRunner
 
 from ldvrl_bench.agents import export as ex
@@ -308,3 +309,21 @@ def test_a_q_ensemble_exports_as_one_graph_that_serves_the_members_mean(tmp_path
     with torch.no_grad():
         members = [ex.load_q_network(p).net(torch.from_numpy(x), torch.from_numpy(box)).numpy() for p in (a, b)]
     np.testing.assert_allclose(q, (members[0] + members[1]) / 2, atol=1e-5)
+
+
+def test_a_cautious_ensembles_onnx_graph_lifts_hover_where_one_member_ranks_it_first(tmp_path):
+    """Constant-Q members (two rank MoveRight first, one Hover): the exported graph's scores are the hand-worked
+    ones, on every state: MoveRight 2 votes + 0.5 (the highest mean), Hover 1 vote + 1/36 + 3 (the member count)."""
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    spec = TOY_SPEC["depth"]
+    right, hover = [9.0] + [0.0] * 7, [0.0] * 7 + [1.0]
+    members = [constant_q_model(tmp_path / f"m{k}.pt", q, seed=k, spec=spec)
+               for k, q in enumerate((right, right, hover))]
+    ensemble_models(members, tmp_path / "cautious.pt", rule="cautious")
+    ex.export_model(tmp_path / "cautious.pt", tmp_path / "cautious.onnx", n_states=5)
+    x = np.random.default_rng(2).random((3, spec.channels, spec.height, spec.width), dtype=np.float32)
+    box = np.array([[0.1, 0.2, 0.3, 0.4], [-1, -1, -1, -1], [0.5, 0.5, 0.1, 0.1]], np.float32)
+    (q,) = ex.ort_session(tmp_path / "cautious.onnx").run(["q_values"], {"depth_frames": x, "bounding_box": box})
+    np.testing.assert_allclose(q, [[2.5, 0, 0, 0, 0, 0, 0, 4 + 1 / 36]] * 3, atol=1e-6)
+    assert (q.argmax(axis=1) == 7).all()

@@ -5,6 +5,7 @@ import os
 
 import pytest
 import torch
+from table_networks import constant_q_model
 
 from ldvrl_bench.agents.checkpoint import latest_checkpoint, read_checkpoint
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
@@ -162,26 +163,14 @@ def test_mirror_symmetrise_writes_the_same_weights_with_the_flag_on(tmp_path):
         mirror_symmetrise_model(ddpg, tmp_path / "d2.pt")
 
 
-def _constant_q_snapshot(path, q_values, *, seed: int):
-    """A tiny DQN whose every weight is 0 and whose last bias is ``q_values``: Q(s, .) = q_values for any s."""
-    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
-    with torch.no_grad():
-        params = list(agent.q.parameters())
-        for p in params:
-            p.zero_()
-        params[-1].copy_(torch.tensor(q_values))
-    save_model(path, agent, RunConfig(env="toy", seed=seed), SPEC, episode=100 + seed)
-    return path
-
-
 def test_ensemble_models_serves_the_mean_q_of_its_members(tmp_path):
     from ldvrl_bench.agents.model_io import ensemble_models
     from ldvrl_bench.agents.networks import QEnsemble
     from ldvrl_runtime.detectors.model_files import sha256_file
 
-    a = _constant_q_snapshot(tmp_path / "s0.pt", [0.0, 0, 0, 0, 0, 0, 0, 3], seed=0)
-    b = _constant_q_snapshot(tmp_path / "s1.pt", [6.0, 0, 0, 0, 0, 0, 0, 0], seed=1)
-    c = _constant_q_snapshot(tmp_path / "s2.pt", [0.0, 0, 0, 0, 0, 0, 3, 6], seed=2)
+    a = constant_q_model(tmp_path / "s0.pt", [0.0, 0, 0, 0, 0, 0, 0, 3], seed=0, spec=SPEC)
+    b = constant_q_model(tmp_path / "s1.pt", [6.0, 0, 0, 0, 0, 0, 0, 0], seed=1, spec=SPEC)
+    c = constant_q_model(tmp_path / "s2.pt", [0.0, 0, 0, 0, 0, 0, 3, 6], seed=2, spec=SPEC)
     info = ensemble_models([a, b, c], tmp_path / "ens.pt")
     agent, rec = load_model(tmp_path / "ens.pt")
     assert isinstance(agent.q, QEnsemble) and rec["agent_config"]["ensemble_members"] == 3
@@ -230,9 +219,9 @@ def test_a_vote_ensemble_acts_as_most_members_rank_first_and_breaks_ties_by_the_
     from ldvrl_bench.agents.model_io import ensemble_models
 
     hover = [0.0] * 7 + [1.0]
-    a = _constant_q_snapshot(tmp_path / "a.pt", [9.0] + [0.0] * 7, seed=0)  # ranks MoveRight (0) first
-    b = _constant_q_snapshot(tmp_path / "b.pt", hover, seed=1)  # Hover (7)
-    c = _constant_q_snapshot(tmp_path / "c.pt", hover, seed=2)  # Hover (7)
+    a = constant_q_model(tmp_path / "a.pt", [9.0] + [0.0] * 7, seed=0, spec=SPEC)  # ranks MoveRight (0) first
+    b = constant_q_model(tmp_path / "b.pt", hover, seed=1, spec=SPEC)  # Hover (7)
+    c = constant_q_model(tmp_path / "c.pt", hover, seed=2, spec=SPEC)  # Hover (7)
     frames, bbox = torch.rand(1, 2, 32, 32), torch.rand(1, 4)
     ensemble_models([a, b, c], tmp_path / "mean.pt")
     ensemble_models([a, b, c], tmp_path / "vote.pt", rule="vote")
@@ -261,10 +250,10 @@ def test_a_cautious_ensemble_hovers_where_any_member_ranks_hover_first_and_votes
     from ldvrl_bench.agents.model_io import ensemble_models
 
     right = [9.0] + [0.0] * 7  # ranks MoveRight (0) first
-    a = _constant_q_snapshot(tmp_path / "a.pt", right, seed=0)
-    b = _constant_q_snapshot(tmp_path / "b.pt", right, seed=1)
-    c = _constant_q_snapshot(tmp_path / "c.pt", [0.0] * 7 + [1.0], seed=2)  # Hover (7)
-    d = _constant_q_snapshot(tmp_path / "d.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=3)  # MoveUp (2)
+    a = constant_q_model(tmp_path / "a.pt", right, seed=0, spec=SPEC)
+    b = constant_q_model(tmp_path / "b.pt", right, seed=1, spec=SPEC)
+    c = constant_q_model(tmp_path / "c.pt", [0.0] * 7 + [1.0], seed=2, spec=SPEC)  # Hover (7)
+    d = constant_q_model(tmp_path / "d.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=3, spec=SPEC)  # MoveUp (2)
     frames, bbox = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
     ensemble_models([a, b, c], tmp_path / "vote.pt", rule="vote")
     ensemble_models([a, b, c], tmp_path / "cautious.pt", rule="cautious")
