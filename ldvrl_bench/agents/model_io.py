@@ -269,8 +269,9 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
 def ship_model(run_dir: str | os.PathLike[str] | None, weights_dir: str | os.PathLike[str], name: str,
                evaluation: dict[str, Any] | None = None,
                model_file: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """Copy a run's ``model.pt`` and its config to ``weights_dir/NAME.pt`` + ``NAME.json``; add both to
-    ``weights_dir/manifest.json`` (merged: entries of other files are kept) with their sha256.
+    """Copy a run's ``model.pt`` (or a model derived from several runs) and its config to ``weights_dir/NAME.pt``
+    + ``NAME.json``; add both to ``weights_dir/manifest.json`` (merged: entries of other files are kept) with
+    their sha256.
 
     Args:
         run_dir: the training run; None ships a *derived* model (``model_file`` written by ``weights
