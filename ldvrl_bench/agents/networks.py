@@ -306,6 +306,12 @@ class QEnsemble(nn.Module):
         self.members = nn.ModuleList(members)
         # what the export reads of a Q-network
         self.spec, self.config, self.n_actions = members[0].spec, members[0].config, members[0].n_actions
+        # "cautious": the lift any member's first-rank Hover gives Hover, more than the largest vote count; built
+        # once, not per decision, and not saved (it follows from the member count)
+        lift = torch.zeros(self.n_actions)
+        lift[int(Action.HOVER)] = float(len(members))
+        self.hover_lift: torch.Tensor
+        self.register_buffer("hover_lift", lift, persistent=False)
 
     def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
         qs = torch.stack([m(frames, bbox) for m in self.members])  # (members, batch, actions)
@@ -318,10 +324,7 @@ class QEnsemble(nn.Module):
         score = first.sum(dim=0) + 0.5 * (mean - low) / span
         if self.rule == "vote":
             return score
-        # "cautious": any member's first-rank Hover lifts Hover by more than the largest vote count (members)
-        hover = torch.zeros(self.n_actions, dtype=mean.dtype)
-        hover[int(Action.HOVER)] = float(len(self.members))
-        return score + first[:, :, int(Action.HOVER)].amax(dim=0, keepdim=True).T * hover
+        return score + first[:, :, int(Action.HOVER)].amax(dim=0, keepdim=True).T * self.hover_lift.to(mean.dtype)
 
 
 #: A DQN's policy network: one Q-network or an ensemble of them (what ``DQNAgent.q`` and the export take).
