@@ -3,7 +3,7 @@
     python tools/choose_snapshot.py --record VAL/suite.json [--record VAL2/suite.json ...] [--out choice.json]
 
 Each record is an ``evaluate --suite ... --split validation --run SNAPSHOT ...`` (or ``validation2``,
-``validation3``) result; several records add conditions to the same snapshots (a condition flown later) or other
+``validation3``, ...) result; several records add conditions to the same snapshots (a condition flown later) or other
 snapshots (another seed's run, to choose between runs), and are refused unless they were flown on the same split,
 seeds and episodes per cell with the same ``--env-set``; every snapshot must have every condition. The rule: the
 highest mean success over the conditions, ties broken by the highest lowest success, then by the highest mean

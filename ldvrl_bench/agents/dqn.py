@@ -84,6 +84,10 @@ class DQNConfig(OffPolicyConfig):
     """how an ensemble's members act together: "mean" (the mean Q-value), "vote" (the action most members
     rank first, ties by the mean Q) or "cautious" (the vote, but Hover wherever any member ranks it first);
     unused with one member"""
+    ensemble_mirror: bool = False
+    """each ensemble member also votes on the left-right mirrored observation, its Q-values read back through
+    the mirror table (departure; an exactly mirror-symmetric policy of twice the voters, twice the forward
+    cost; `weights ensemble --mirror` sets it); unused with one member"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -91,7 +95,7 @@ class DQNConfig(OffPolicyConfig):
             raise ValueError(f"DQNConfig.loss must be one of {LOSSES}, got {self.loss!r}")
         if not isinstance(self.n_step, int) or isinstance(self.n_step, bool) or self.n_step < 1:
             raise ValueError(f"DQNConfig.n_step must be an integer >= 1, got {self.n_step!r}")
-        for flag in ("dueling", "mirror_symmetric"):
+        for flag in ("dueling", "mirror_symmetric", "ensemble_mirror"):
             if not isinstance(getattr(self, flag), bool):
                 raise ValueError(f"DQNConfig.{flag} must be true or false, got {getattr(self, flag)!r}")
         if not isinstance(self.ensemble_members, int) or isinstance(self.ensemble_members, bool) \
@@ -183,7 +187,8 @@ class DQNAgent(GreedyActing):
                             mirror_symmetric=config.mirror_symmetric)
 
         q: QFunction = (q_network() if config.ensemble_members == 1
-                        else QEnsemble([q_network() for _ in range(config.ensemble_members)], config.ensemble_rule))
+                        else QEnsemble([q_network() for _ in range(config.ensemble_members)], config.ensemble_rule,
+                                       mirror=config.ensemble_mirror))
         self.q = prepare_module(q, config.channels_last)
         self.target_q = copy.deepcopy(self.q)
         self.target_q.requires_grad_(False)

@@ -217,7 +217,7 @@ def average_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[st
 
 
 def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[str], *, rule: str = "mean",
-                    force: bool = False) -> dict[str, Any]:
+                    mirror: bool = False, force: bool = False) -> dict[str, Any]:
     """Write ``dst``: a Q-ensemble (:class:`ldvrl_bench.agents.networks.QEnsemble`) of two or more DQN models.
 
     Why: independently trained seeds of one setting fail on different episodes, and together (their mean
@@ -226,7 +226,7 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     wrappers, and the same frames; their seeds, budgets and episodes may differ). The file is the first
     source's record with ``agent_config.ensemble_members`` and ``ensemble_rule`` ("mean", "vote" or "cautious") set and
     the members' weights as ``members.K.*``; ``derived_from`` names every source, its sha256, episode and
-    run seed.
+    run seed. ``mirror`` sets ``ensemble_mirror``: each member also votes on the mirrored observation.
 
     Raises:
         ValueError: fewer than two sources, a source named twice, a source that is no plain (single-network)
@@ -257,7 +257,10 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
                 "seed": rec["run_config"].get("seed")} for p, rec in zip(paths, recs, strict=True)]
     how = {"mean": "the mean Q-value", "vote": "the first-rank vote (ties by the mean Q)",
            "cautious": "the first-rank vote (ties by the mean Q), Hover where any member ranks it first"}[rule]
-    out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths), "ensemble_rule": rule},
+    if mirror:
+        how += ", each member voting on the observation and on its left-right mirror image"
+    out = dict(recs[0], agent_config={**recs[0]["agent_config"], "ensemble_members": len(paths), "ensemble_rule": rule,
+                                      "ensemble_mirror": bool(mirror)},
                policy={**recs[0]["policy"], "q": members},
                derived_from={"models": sources, "change": f"Q-ensemble of {len(paths)} models: {how}"})
     dst_p.parent.mkdir(parents=True, exist_ok=True)

@@ -292,33 +292,49 @@ class QEnsemble(nn.Module):
       above every vote count). Why: behind a slow target each member waits in its own states, and a vote
       still outvotes the one that waits, so the ensemble closes in and loses the target (phase 8).
 
-    The forward cost is the members' sum; the ONNX export is one graph, so the runtime serves either rule as
-    any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``, ... in the state dict.
+    ``mirror``: each member votes twice, on the observation and on its left-right mirror image (frames flipped,
+    box mirrored, its Q-values read back through :data:`ldvrl_runtime.actions.MIRRORED_ACTION`), so every rule
+    counts 2N voters and the policy is exactly mirror-symmetric. Why: a weakness on one turning direction
+    that two of three members share outvotes the third (phase 8's mirrored-path collisions); each member's
+    mirror twin flies that direction as the member flies the other. Unlike ``QNetwork(mirror_symmetric=True)``
+    it averages nothing away: a twin that ranks Hover first still counts as one whole voter (phase 9).
+
+    The forward cost is the members' sum (twice that with ``mirror``); the ONNX export is one graph, so the
+    runtime serves any rule as any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``,
+    ... in the state dict.
     """
 
-    def __init__(self, members: Sequence[QNetwork], rule: str = "mean") -> None:
+    def __init__(self, members: Sequence[QNetwork], rule: str = "mean", mirror: bool = False) -> None:
         super().__init__()
         if len(members) < 2:
             raise ValueError(f"a Q-ensemble needs two or more members, got {len(members)}")
         if rule not in ENSEMBLE_RULES:
             raise ValueError(f"unknown ensemble rule {rule!r}: choose one of {ENSEMBLE_RULES}")
         self.rule = rule
+        self.mirror = bool(mirror)
         self.members = nn.ModuleList(members)
         # what the export reads of a Q-network
         self.spec, self.config, self.n_actions = members[0].spec, members[0].config, members[0].n_actions
-        # "cautious": the lift any member's first-rank Hover gives Hover, more than the largest vote count; built
-        # once, not per decision, and not saved (it follows from the member count)
+        if self.mirror and self.n_actions != N_ACTIONS:
+            raise ValueError(f"a mirrored ensemble needs the {N_ACTIONS} actions of paper Table 1 (their mirror "
+                             f"table), got n_actions={self.n_actions}")
+        # "cautious": the lift any voter's first-rank Hover gives Hover, more than the largest vote count; built
+        # once, not per decision, and not saved (it follows from the voter count)
         lift = torch.zeros(self.n_actions)
-        lift[int(Action.HOVER)] = float(len(members))
+        lift[int(Action.HOVER)] = float(len(members) * (2 if self.mirror else 1))
         self.hover_lift: torch.Tensor
         self.register_buffer("hover_lift", lift, persistent=False)
 
     def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
-        qs = torch.stack([m(frames, bbox) for m in self.members])  # (members, batch, actions)
+        voters = [m(frames, bbox) for m in self.members]
+        if self.mirror:
+            flipped, boxes = torch.flip(frames, dims=(3,)), mirror_boxes(bbox)
+            voters += [m(flipped, boxes)[:, list(MIRRORED_ACTION)] for m in self.members]
+        qs = torch.stack(voters)  # (voters, batch, actions)
         mean = qs.mean(dim=0)
         if self.rule == "mean":
             return mean
-        first = (qs == qs.max(dim=2, keepdim=True).values).to(mean.dtype)  # (members, batch, actions): 1 = ranked first
+        first = (qs == qs.max(dim=2, keepdim=True).values).to(mean.dtype)  # (voters, batch, actions): 1 = ranked first
         low = mean.min(dim=1, keepdim=True).values
         span = (mean.max(dim=1, keepdim=True).values - low).clamp_min(1e-12)
         score = first.sum(dim=0) + 0.5 * (mean - low) / span

@@ -89,11 +89,16 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 #: The suite's evaluation seeds (see the module docstring); each disjoint from training and selection.
 #: "validation2" is a second validation set, for a choice that the first's episodes have already informed
 #: (docs/generalisation.md, phase 7): choosing on seeds whose noise earlier choices were fitted to is not clean;
-#: "validation3" the same for a choice that validation2 has informed (phase 8).
+#: "validation3" the same for a choice that validation2 has informed (phase 8), "validation4" for one that
+#: validation3 has informed (phase 9). "test2" is a second report-only set: the test seeds have reported
+#: every phase's model, and a result read after several looks at one set is optimistic (adaptive reuse), so
+#: the shipped model is confirmed once on seeds that no choice and no earlier report has seen (phase 9).
 SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,),
-                                         "validation3": (400,)}
-#: The seed sets a model may be chosen on (every one but the test set).
-VALIDATION_SPLITS = tuple(k for k in SEED_SETS if k != "test")
+                                         "validation3": (400,), "validation4": (500,), "test2": (600,)}
+#: The report-only seed sets: never chosen on.
+TEST_SPLITS = ("test", "test2")
+#: The seed sets a model may be chosen on (every one but the test sets).
+VALIDATION_SPLITS = tuple(k for k in SEED_SETS if k not in TEST_SPLITS)
 #: Evaluation seeds that selected the shipped model (docs/agents.md): never a suite seed.
 SELECTION_SEEDS = (0, 1)
 
@@ -170,7 +175,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         runs: run directories or ``.pt`` model files.
         policies: baseline names ("servo", "random").
         episodes: episodes per (policy, condition); default the suite's.
-        split: "test" (report) or a validation set (select: "validation", "validation2", "validation3").
+        split: "test" or "test2" (report) or a validation set (select: "validation", "validation2", ...,
+            "validation4").
         env: env of the baselines (runs use their own).
         env_overrides: ``--env-set`` fields applied over ``REFERENCE_ENV`` and under every condition's own
             overrides.

@@ -32,9 +32,10 @@ def evaluate(
     env_set: list[str] = typer.Option([], "--env-set", help="Env config field, KEY=VALUE (repeatable), set on top "
                                       "of each run's own env config and of the baseline's."),
     suite: str | None = typer.Option(None, help="Fly a named suite of conditions: generalisation or smoke."),
-    split: str = typer.Option("test", help="With --suite: the seed set, test (report) or validation / validation2 / "
-                                             "validation3 (select; each next one for a choice the ones before "
-                                             "have already informed)."),
+    split: str = typer.Option("test", help="With --suite: the seed set, test / test2 (report; test2 confirms once "
+                                             "what test reported) or validation / validation2 / validation3 / "
+                                             "validation4 (select; each next one for a choice the ones before have "
+                                             "already informed)."),
     condition: list[str] = typer.Option([], "--condition", help="With --suite: fly only this condition "
                                         "(repeatable, e.g. as-trained; default: all of the suite's)."),
     n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs."),

@@ -148,6 +148,8 @@ def ensemble(
     rule: str = typer.Option("mean", help="mean (the mean Q-value), vote (the action most members rank first, "
                                           "ties by the mean Q) or cautious (the vote, but Hover wherever any "
                                           "member ranks it first)."),
+    mirror: bool = typer.Option(False, "--mirror", help="Each member also votes on the left-right mirrored "
+                                "observation (twice the voters and the forward cost; a mirror-symmetric policy)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
 ) -> None:
     """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).
@@ -159,9 +161,10 @@ def ensemble(
     from ldvrl_bench.agents.model_io import ensemble_models
 
     with _named_files():
-        rec = ensemble_models(list(models), out, rule=rule, force=force)
+        rec = ensemble_models(list(models), out, rule=rule, mirror=mirror, force=force)
     seeds = ", ".join(str(m["seed"]) for m in rec["derived_from"]["models"])
-    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the {rule} of {len(models)} models "
+    twins = " and their mirror images" if mirror else ""
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the {rule} of {len(models)} models{twins} "
                f"(run seeds {seeds})")
 
 

@@ -288,7 +288,7 @@ def test_shipped_int8_onnx_matches_its_manifest_and_passed_its_check():
 
 def test_a_q_ensemble_exports_as_one_graph_that_serves_the_members_mean(tmp_path):
     """`weights ensemble` of two tiny models: the ONNX file's Q-values are the mean of the two sources' own,
-    and vote and cautious ensembles' graphs export too (parity with torch on the recorded states)."""
+    and vote, cautious and mirrored ensembles' graphs export too (parity with torch on the recorded states)."""
     from ldvrl_bench.agents.model_io import ensemble_models
 
     (tmp_path / "a").mkdir()
@@ -303,6 +303,9 @@ def test_a_q_ensemble_exports_as_one_graph_that_serves_the_members_mean(tmp_path
     ensemble_models([a, b], tmp_path / "cautious.pt", rule="cautious")  # its Hover lift is in the graph too
     cautious = ex.export_model(tmp_path / "cautious.pt", tmp_path / "cautious.onnx", n_states=20)
     assert cautious["parity"]["ok"] and cautious["parity"]["max_abs_dq"] <= 1e-4
+    ensemble_models([a, b], tmp_path / "mirror.pt", rule="cautious", mirror=True)  # the flip is in the graph too
+    mirror = ex.export_model(tmp_path / "mirror.pt", tmp_path / "mirror.onnx", n_states=20)
+    assert mirror["parity"]["ok"] and mirror["parity"]["max_abs_dq"] <= 1e-4
     x = np.random.default_rng(1).random((2, TOY_SPEC["depth"].channels, 36, 64), dtype=np.float32)
     box = np.array([[0.1, 0.2, 0.3, 0.4], [-1, -1, -1, -1]], np.float32)
     (q,) = ex.ort_session(tmp_path / "ens.onnx").run(["q_values"], {"depth_frames": x, "bounding_box": box})

@@ -253,7 +253,7 @@ def test_a_cautious_ensemble_hovers_where_any_member_ranks_hover_first_and_votes
     a = constant_q_model(tmp_path / "a.pt", right, seed=0, spec=SPEC)
     b = constant_q_model(tmp_path / "b.pt", right, seed=1, spec=SPEC)
     c = constant_q_model(tmp_path / "c.pt", [0.0] * 7 + [1.0], seed=2, spec=SPEC)  # Hover (7)
-    d = constant_q_model(tmp_path / "d.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=3, spec=SPEC)  # MoveUp (2)
+    d = constant_q_model(tmp_path / "d.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=3, spec=SPEC)  # TurnRight (2)
     frames, bbox = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
     ensemble_models([a, b, c], tmp_path / "vote.pt", rule="vote")
     ensemble_models([a, b, c], tmp_path / "cautious.pt", rule="cautious")
@@ -266,8 +266,72 @@ def test_a_cautious_ensemble_hovers_where_any_member_ranks_hover_first_and_votes
     assert torch.allclose(cautious, torch.tensor([[2.5, 0, 0, 0, 0, 0, 0, 4 + 1 / 36]] * 2))
     assert load_model(tmp_path / "cautious.pt")[1]["derived_from"]["change"].endswith(
         "Hover where any member ranks it first")
-    # no member ranks Hover first: the cautious rule is the vote (MoveRight 2 votes, MoveUp 1)
+    # no member ranks Hover first: the cautious rule is the vote (MoveRight 2 votes, TurnRight 1)
     ensemble_models([a, b, d], tmp_path / "no-hover.pt", rule="cautious")
     with torch.no_grad():
         no_hover = load_model(tmp_path / "no-hover.pt")[0].q(frames[:1], bbox[:1])
     assert torch.allclose(no_hover, torch.tensor([[2.5, 0, 1 + 0.5 * (2 / 3) / 6, 0, 0, 0, 0, 0]]))
+
+
+def test_a_mirrored_ensemble_counts_each_members_mirror_image_as_a_second_voter(tmp_path):
+    """Constant-Q members, whatever the frames: each member's twin ranks the mirror of its action first
+    (MoveRight <-> MoveLeft, TurnRight <-> TurnLeft; Hover is its own mirror), so 2 members give 4 voters."""
+    from ldvrl_bench.agents.model_io import ensemble_models
+
+    a = constant_q_model(tmp_path / "a.pt", [9.0] + [0.0] * 7, seed=0, spec=SPEC)  # MoveRight (0)
+    b = constant_q_model(tmp_path / "b.pt", [0.0, 0.0, 2.0] + [0.0] * 5, seed=1, spec=SPEC)  # TurnRight (2)
+    c = constant_q_model(tmp_path / "c.pt", [0.0] * 7 + [1.0], seed=2, spec=SPEC)  # Hover (7)
+    frames, bbox = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
+    ensemble_models([a, b], tmp_path / "vote.pt", rule="vote", mirror=True)
+    ensemble_models([a, b, c], tmp_path / "cautious.pt", rule="cautious", mirror=True)
+    ensemble_models([a, b], tmp_path / "mean.pt", rule="mean", mirror=True)
+    with torch.no_grad():
+        vote = load_model(tmp_path / "vote.pt")[0].q(frames, bbox)
+        cautious = load_model(tmp_path / "cautious.pt")[0].q(frames, bbox)
+        mean = load_model(tmp_path / "mean.pt")[0].q(frames, bbox)
+    # voters a, a', b, b' rank 0, 1, 2, 3 first: one vote each; means over 4 voters 9/4, 9/4, 2/4, 2/4 -> rescaled
+    # to [0, 0.5] by the span 9/4: 0.5, 0.5, 1/9, 1/9
+    assert torch.allclose(vote, torch.tensor([[1.5, 1.5, 1 + 1 / 9, 1 + 1 / 9, 0, 0, 0, 0]] * 2))
+    assert torch.allclose(mean, torch.tensor([[2.25, 2.25, 0.5, 0.5, 0, 0, 0, 0]] * 2))
+    # 6 voters; c and its twin rank Hover first (2 votes) and lift it by the voter count, 6 (not the member
+    # count, 3, which a vote of 2 + 0.5 could tie): means 9/6, 9/6, 2/6, 2/6, 0, 0, 0, 2/6 over the span 9/6
+    assert torch.allclose(cautious, torch.tensor([[1.5, 1.5, 1 + 1 / 9, 1 + 1 / 9, 0, 0, 0, 2 + 1 / 9 + 6]] * 2))
+    rec = load_model(tmp_path / "cautious.pt")[1]
+    assert rec["agent_config"]["ensemble_mirror"] is True
+    assert rec["derived_from"]["change"].endswith("each member voting on the observation and on its left-right "
+                                                 "mirror image")
+    assert load_model(a)[1]["agent_config"].get("ensemble_mirror", False) is False
+    with pytest.raises(ValueError, match=r"DQNConfig.ensemble_mirror must be true or false, got 'yes'"):
+        DQNConfig(ensemble_mirror="yes")
+
+
+def test_a_mirrored_ensemble_is_mirror_symmetric_and_its_mean_is_the_members_mirror_average(tmp_path):
+    """Two seeded random networks (the frames matter): the mirrored ensemble's Q on a mirrored state is its Q
+    on the state with left and right swapped, which the plain ensemble's is not; and its mean is the mean of
+    the two mirror-symmetric Q-networks (``QNetwork(mirror_symmetric=True)``, a separate implementation)."""
+    from ldvrl_bench.agents.model_io import ensemble_models, mirror_symmetrise_model
+    from ldvrl_bench.agents.networks import mirror_boxes
+    from ldvrl_runtime.actions import MIRRORED_ACTION
+
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+        paths.append(tmp_path / f"s{seed}.pt")
+        save_model(paths[-1], agent, RunConfig(env="toy", seed=seed), SPEC, episode=10)
+    ensemble_models(paths, tmp_path / "plain.pt", rule="vote")
+    ensemble_models(paths, tmp_path / "vote.pt", rule="vote", mirror=True)
+    ensemble_models(paths, tmp_path / "mean.pt", rule="mean", mirror=True)
+    sym = [mirror_symmetrise_model(p, tmp_path / f"sym{k}.pt") and tmp_path / f"sym{k}.pt" for k, p in enumerate(paths)]
+    torch.manual_seed(7)
+    frames, bbox = torch.rand(4, 2, 32, 32), torch.rand(4, 4) * 0.5
+    flipped, boxes = torch.flip(frames, dims=(3,)), mirror_boxes(bbox)
+    swap = list(MIRRORED_ACTION)
+    with torch.no_grad():
+        for name, symmetric in (("vote.pt", True), ("mean.pt", True), ("plain.pt", False)):
+            q = load_model(tmp_path / name)[0].q
+            gap = (q(flipped, boxes)[:, swap] - q(frames, bbox)).abs().max().item()
+            assert (gap < 1e-5) == symmetric, (name, gap)
+        mean = load_model(tmp_path / "mean.pt")[0].q(frames, bbox)
+        by_members = sum(load_model(p)[0].q(frames, bbox) for p in sym) / 2
+    torch.testing.assert_close(mean, by_members, atol=1e-6, rtol=0)

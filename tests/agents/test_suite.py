@@ -16,6 +16,7 @@ from ldvrl_bench.agents.suite import (
     SEED_SETS,
     SELECTION_SEEDS,
     SUITES,
+    VALIDATION_SPLITS,
     pool_seeds,
     suite_conditions,
     suite_csv,
@@ -61,16 +62,23 @@ def test_seed_sets_are_disjoint_from_training_selection_and_each_other():
     n = 5_000
     test, val = set(suite_env_seeds("test", n)), set(suite_env_seeds("validation", n))
     val2, val3 = set(suite_env_seeds("validation2", n)), set(suite_env_seeds("validation3", n))
+    val4, test2 = set(suite_env_seeds("validation4", n)), set(suite_env_seeds("test2", n))
     selection = set(eval_env_seeds(SELECTION_SEEDS, n))
-    assert len(test) == len(val) == len(val2) == len(val3) == n
+    assert len(test) == len(val) == len(val2) == len(val3) == len(val4) == len(test2) == n
     assert not test & val and not test & selection and not val & selection
     assert not val2 & (test | val | selection) and not val3 & (test | val | val2 | selection)
-    assert all(s % 2 == 1 for s in test | val | val2 | val3)  # training env seeds are all even
-    assert SEED_SETS == {"validation": (100,), "test": (200,), "validation2": (300,), "validation3": (400,)}
+    assert not val4 & (test | val | val2 | val3 | selection)
+    assert not test2 & (test | val | val2 | val3 | val4 | selection)
+    assert all(s % 2 == 1 for s in test | val | val2 | val3 | val4 | test2)  # training env seeds are all even
+    assert SEED_SETS == {"validation": (100,), "test": (200,), "validation2": (300,), "validation3": (400,),
+                         "validation4": (500,), "test2": (600,)}
+    assert VALIDATION_SPLITS == ("validation", "validation2", "validation3", "validation4")  # never a test set
     # by hand: eval_env_seed(200, 0) = 2 * 200 * 1_000_003 + 1, and 2 * 300 * 1_000_003 + 1
     assert suite_env_seeds("test", 2) == [400_001_201, 400_001_203]
     assert suite_env_seeds("validation2", 1) == [600_001_801]
     assert suite_env_seeds("validation3", 2) == [800_002_401, 800_002_403]
+    assert suite_env_seeds("validation4", 1) == [1_000_003_001]  # 2 * 500 * 1_000_003 + 1
+    assert suite_env_seeds("test2", 2) == [1_200_003_601, 1_200_003_603]  # 2 * 600 * 1_000_003 + 1, + 2
     with pytest.raises(ValueError, match="unknown seed set 'train'"):
         suite_env_seeds("train", 1)
 

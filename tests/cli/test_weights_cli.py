@@ -234,6 +234,11 @@ def test_ensemble_writes_the_mean_q_of_models_and_refuses_to_overwrite(tmp_path)
     assert q.tolist() == [[0.0] * 7 + [3.0]]  # (1 + 5) / 2
     again = runner.invoke(app, ["weights", "ensemble", *map(str, srcs), "--out", str(out)])
     assert again.exit_code != 0 and "ens.pt exists" in again.output
+    mirrored = runner.invoke(app, ["weights", "ensemble", *map(str, srcs), "--rule", "cautious", "--mirror", "--out",
+                                   str(tmp_path / "mirror.pt")])
+    assert mirrored.exit_code == 0, mirrored.output
+    assert "the cautious of 2 models and their mirror images (run seeds 0, 4)" in mirrored.output
+    assert load_model(tmp_path / "mirror.pt")[1]["agent_config"]["ensemble_mirror"] is True
 
 
 def test_mirror_symmetrise_writes_beside_the_model_and_refuses_to_overwrite(tmp_path):
