@@ -101,6 +101,8 @@ def blockwise_int8(src: Path, dst: Path, *, block_size: int = BLOCK_SIZE, min_k:
 
     The packed layout: ``B`` uint8 (N, ceil(K / block_size), block_size) holding ``round(w / scale) + 128``
     (the op's default zero point for 8 bits), ``scales`` float32 (N * blocks,), K zero-padded to whole blocks.
+    A weight read by several Gemms (a mirrored ensemble runs each network twice) is packed once and shared:
+    one initializer per name, as ONNX requires, and no second copy of its bytes.
     """
     import onnx
     from onnx import helper, numpy_helper
@@ -109,27 +111,30 @@ def blockwise_int8(src: Path, dst: Path, *, block_size: int = BLOCK_SIZE, min_k:
     g = model.graph
     inits = {i.name: i for i in g.initializer}
     nodes, converted = [], 0
+    packed: set[str] = set()  # weights already converted, by name
     for n in g.node:
         attrs = {a.name: helper.get_attribute_value(a) for a in n.attribute}
         if not (n.op_type == "Gemm" and n.input[1] in inits and len(n.input) == 3 and attrs.get("transB", 0) == 1
                 and attrs.get("transA", 0) == 0 and attrs.get("alpha", 1.0) == 1.0 and attrs.get("beta", 1.0) == 1.0):
             nodes.append(n)
             continue
-        w = numpy_helper.to_array(inits[n.input[1]]).astype(np.float32)  # (N, K)
-        n_out, k = w.shape
+        n_out, k = (int(d) for d in inits[n.input[1]].dims)  # (N, K)
         if k < min_k:
             nodes.append(n)
             continue
-        blocks = -(-k // block_size)
-        padded = np.zeros((n_out, blocks * block_size), np.float32)
-        padded[:, :k] = w
-        wb = padded.reshape(n_out, blocks, block_size)
-        scale = np.abs(wb).max(axis=-1) / 127.0
-        scale[scale == 0] = 1.0
-        codes = (np.clip(np.rint(wb / scale[..., None]), -127, 127) + 128).astype(np.uint8)
         qname, sname, mm = f"{n.input[1]}.int8_blocks", f"{n.input[1]}.block_scales", f"{n.output[0]}.matmul"
-        g.initializer.extend([numpy_helper.from_array(codes, qname),
-                              numpy_helper.from_array(scale.reshape(-1).astype(np.float32), sname)])
+        if n.input[1] not in packed:
+            w = numpy_helper.to_array(inits[n.input[1]]).astype(np.float32)
+            blocks = -(-k // block_size)
+            padded = np.zeros((n_out, blocks * block_size), np.float32)
+            padded[:, :k] = w
+            wb = padded.reshape(n_out, blocks, block_size)
+            scale = np.abs(wb).max(axis=-1) / 127.0
+            scale[scale == 0] = 1.0
+            codes = (np.clip(np.rint(wb / scale[..., None]), -127, 127) + 128).astype(np.uint8)
+            g.initializer.extend([numpy_helper.from_array(codes, qname),
+                                  numpy_helper.from_array(scale.reshape(-1).astype(np.float32), sname)])
+            packed.add(n.input[1])
         nodes.append(helper.make_node("MatMulNBits", [n.input[0], qname, sname], [mm], domain="com.microsoft",
                                       K=k, N=n_out, bits=8, block_size=block_size, accuracy_level=accuracy_level))
         nodes.append(helper.make_node("Add", [mm, n.input[2]], [n.output[0]]))

@@ -51,6 +51,31 @@ def test_blockwise_int8_equals_the_dequantised_weights(tmp_path):
     np.testing.assert_allclose(y, x @ deq.T + b, rtol=1e-4, atol=1e-4)
 
 
+def test_a_weight_two_gemms_read_is_packed_once_and_both_read_the_same_blocks(tmp_path):
+    """A mirrored ensemble runs each network on the frames and on their flip: two Gemms, one weight. The rewrite
+    must leave one initializer per name (ONNX requires unique names; a copy per use also doubled the file)."""
+    rng = np.random.default_rng(1)
+    k, n = 256, 3
+    w, b = rng.normal(size=(n, k)).astype(np.float32), rng.normal(size=n).astype(np.float32)
+    g = helper.make_graph([helper.make_node("Gemm", ["x", "w", "b"], ["y1"], transB=1),
+                           helper.make_node("Gemm", ["x2", "w", "b"], ["y2"], transB=1)], "shared",
+                          [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", k]),
+                           helper.make_tensor_value_info("x2", TensorProto.FLOAT, ["batch", k])],
+                          [helper.make_tensor_value_info("y1", TensorProto.FLOAT, ["batch", n]),
+                           helper.make_tensor_value_info("y2", TensorProto.FLOAT, ["batch", n])],
+                          [numpy_helper.from_array(w, "w"), numpy_helper.from_array(b, "b")])
+    src, dst = tmp_path / "shared.onnx", tmp_path / "shared-int8.onnx"
+    onnx.save(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]), str(src))
+    assert qz.blockwise_int8(src, dst, block_size=128, min_k=256, accuracy_level=0) == 2
+    m = onnx.load(str(dst))
+    names = [i.name for i in m.graph.initializer]
+    assert sorted(names) == ["b", "w.block_scales", "w.int8_blocks"]
+    onnx.checker.check_model(m)
+    x = rng.normal(size=(2, k)).astype(np.float32)
+    y1, y2 = ort_session(dst).run(["y1", "y2"], {"x": x, "x2": x[::-1].copy()})
+    np.testing.assert_array_equal(y1, y2[::-1])  # the same packed weights on the same rows
+
+
 def test_layers_below_min_k_are_left_alone(tmp_path):
     src, dst = tmp_path / "fc.onnx", tmp_path / "out.onnx"
     _gemm_model(src, np.ones((2, 64), np.float32), np.zeros(2, np.float32))
