@@ -170,6 +170,8 @@ def test_the_shipped_model_replays_the_shipped_recording():
     res = run("--model", SHIPPED_ONNX, "--source", SHIPPED_RECORDING, "--json", "--no-progress")
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip (docs/runtime.md)
-    assert out["compared_decisions"] == 250 and out["agreement"] >= 0.99
+    # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip, for the shipped mirrored
+    # ensemble one voter's Hover near-tie (3 of 250, docs/runtime.md); a preprocessing bug (a box left in pixels,
+    # depth codes not dequantised) drops agreement far below this
+    assert out["compared_decisions"] == 250 and out["agreement"] >= 0.98
     assert out["policy"]["checked_against_manifest"] is True
