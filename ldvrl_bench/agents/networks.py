@@ -296,8 +296,9 @@ class QEnsemble(nn.Module):
     box mirrored, its Q-values read back through :data:`ldvrl_runtime.actions.MIRRORED_ACTION`), so every rule
     counts 2N voters and the policy is exactly mirror-symmetric. Why: a weakness on one turning direction
     that two of three members share outvotes the third (phase 8's mirrored-path collisions); each member's
-    mirror twin flies that direction as the member flies the other. Unlike ``QNetwork(mirror_symmetric=True)``
-    it averages nothing away: a twin that ranks Hover first still counts as one whole voter (phase 9).
+    mirror twin flies that direction as the member flies the other. Under "mean" it is the mean of the members'
+    ``QNetwork(mirror_symmetric=True)`` Q-values; under the vote rules it averages nothing away: a twin that
+    ranks Hover first counts as one whole voter (phase 9).
 
     The forward cost is the members' sum (twice that with ``mirror``); the ONNX export is one graph, so the
     runtime serves any rule as any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``,

@@ -308,9 +308,10 @@ def test_a_mirrored_ensemble_counts_each_members_mirror_image_as_a_second_voter(
 def test_a_mirrored_ensemble_is_mirror_symmetric_and_its_mean_is_the_members_mirror_average(tmp_path):
     """Two seeded random networks (the frames matter): the mirrored ensemble's Q on a mirrored state is its Q
     on the state with left and right swapped, which the plain ensemble's is not; and its mean is the mean of
-    the two mirror-symmetric Q-networks (``QNetwork(mirror_symmetric=True)``, a separate implementation)."""
+    the two mirror-symmetric Q-networks (``QNetwork(mirror_symmetric=True)``, a separate implementation). A
+    mirror table needs the paper's 8 actions."""
     from ldvrl_bench.agents.model_io import ensemble_models, mirror_symmetrise_model
-    from ldvrl_bench.agents.networks import mirror_boxes
+    from ldvrl_bench.agents.networks import QEnsemble, QNetwork, mirror_boxes
     from ldvrl_runtime.actions import MIRRORED_ACTION
 
     paths = []
@@ -335,3 +336,6 @@ def test_a_mirrored_ensemble_is_mirror_symmetric_and_its_mean_is_the_members_mir
         mean = load_model(tmp_path / "mean.pt")[0].q(frames, bbox)
         by_members = sum(load_model(p)[0].q(frames, bbox) for p in sym) / 2
     torch.testing.assert_close(mean, by_members, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match=r"a mirrored ensemble needs the 8 actions of paper Table 1 \(their mirror "
+                                         r"table\), got n_actions=4"):
+        QEnsemble([QNetwork(SPEC, NetworkConfig(fc_dims=(8,)), n_actions=4) for _ in range(2)], "vote", mirror=True)
