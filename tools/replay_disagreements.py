@@ -1,0 +1,88 @@
+"""Why a replay disagrees with its recording: each disagreeing decision's voters, one line each.
+
+    python tools/replay_disagreements.py MODEL.pt RECORDING.npz
+
+Feeds every decision of an episode recording (``ldvrl-bench dataset episodes``) to MODEL, from the recording's
+uint8 depth codes exactly as ``ldvrl-run --source RECORDING`` does, and prints each decision where the model's
+action differs from the recorded one (taken on float depth when it was recorded). For a Q-ensemble it prints each
+voter's first two actions and their Q margin, and for a mirrored ensemble the mirror twins too: a voter whose
+margin is a near-tie is one the codes' 0.04 m depth error can flip, and under the vote rules one voter's flip can
+move the ensemble's action however large its output margin (docs/runtime.md, phase 9 of
+docs/generalisation.md). Prints a JSON object: the decision count, and per disagreement the recorded and replayed
+actions and the voters.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ldvrl_bench.agents.dqn import DQNAgent
+from ldvrl_bench.agents.model_io import load_model
+from ldvrl_bench.agents.networks import QEnsemble, mirror_boxes
+from ldvrl_runtime.actions import ACTION_NAMES, MIRRORED_ACTION
+from ldvrl_runtime.frames import codes_to_input, normalize_bbox
+from ldvrl_runtime.io.recording import read_recording
+
+
+def voters(q: torch.nn.Module, frames: torch.Tensor, bbox: torch.Tensor) -> list[torch.Tensor]:
+    """Each voter's Q-values (B, actions): the ensemble's members (and their mirror twins), or the network."""
+    if not isinstance(q, QEnsemble):
+        return [q(frames, bbox)]
+    out = [m(frames, bbox) for m in q.members]
+    if q.mirror:
+        flipped, boxes = torch.flip(frames, dims=(3,)), mirror_boxes(bbox)
+        out += [m(flipped, boxes)[:, list(MIRRORED_ACTION)] for m in q.members]
+    return out
+
+
+def disagreements(model: Path, recording: Path) -> dict[str, Any]:
+    agent, _ = load_model(model)
+    if not isinstance(agent, DQNAgent):
+        raise ValueError(f"{model} holds a {type(agent).__name__}; only a DQN's voters can be listed")
+    q = agent.q.eval()
+    rec = read_recording(recording)
+    if rec.spec != agent.spec:
+        raise ValueError(f"{recording} has frames {rec.spec}, {model} reads {agent.spec}")
+    data, spec = rec.arrays, rec.spec
+    frames = torch.from_numpy(np.stack([codes_to_input(c, spec) for c in data["depth_codes"]]).astype(np.float32))
+    bbox = torch.from_numpy(np.stack([normalize_bbox(b) for b in data["boxes"]]).astype(np.float32))
+    with torch.no_grad():
+        actions = q(frames, bbox).argmax(dim=1).numpy()
+        per_voter = [v.numpy() for v in voters(q, frames, bbox)]
+    recorded = np.asarray(data["actions"])
+    rows = []
+    for i in np.flatnonzero(actions != recorded):
+        rows.append({"decision": int(i), "recorded": ACTION_NAMES[int(recorded[i])],
+                     "replayed": ACTION_NAMES[int(actions[i])],
+                     "voters": [_ranked(v[i]) for v in per_voter]})
+    return {"model": str(model), "recording": str(recording), "decisions": int(len(recorded)),
+            "disagreements": rows}
+
+
+def _ranked(qv: np.ndarray) -> dict[str, Any]:
+    first, second = np.argsort(qv)[::-1][:2]
+    return {"first": ACTION_NAMES[int(first)], "second": ACTION_NAMES[int(second)],
+            "margin": round(float(qv[first] - qv[second]), 4)}
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print("usage: python tools/replay_disagreements.py MODEL.pt RECORDING.npz", file=sys.stderr)
+        return 2
+    try:
+        print(json.dumps(disagreements(Path(argv[0]), Path(argv[1])), indent=1))
+    except (ValueError, OSError, KeyError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    raise SystemExit(main(sys.argv[1:]))
