@@ -24,21 +24,10 @@ import torch
 
 from ldvrl_bench.agents.dqn import DQNAgent
 from ldvrl_bench.agents.model_io import load_model
-from ldvrl_bench.agents.networks import QEnsemble, mirror_boxes
-from ldvrl_runtime.actions import ACTION_NAMES, MIRRORED_ACTION
+from ldvrl_bench.agents.networks import QEnsemble
+from ldvrl_runtime.actions import ACTION_NAMES
 from ldvrl_runtime.frames import codes_to_input, normalize_bbox
 from ldvrl_runtime.io.recording import read_recording
-
-
-def voters(q: torch.nn.Module, frames: torch.Tensor, bbox: torch.Tensor) -> list[torch.Tensor]:
-    """Each voter's Q-values (B, actions): the ensemble's members (and their mirror twins), or the network."""
-    if not isinstance(q, QEnsemble):
-        return [q(frames, bbox)]
-    out = [m(frames, bbox) for m in q.members]
-    if q.mirror:
-        flipped, boxes = torch.flip(frames, dims=(3,)), mirror_boxes(bbox)
-        out += [m(flipped, boxes)[:, list(MIRRORED_ACTION)] for m in q.members]
-    return out
 
 
 def disagreements(model: Path, recording: Path) -> dict[str, Any]:
@@ -54,7 +43,7 @@ def disagreements(model: Path, recording: Path) -> dict[str, Any]:
     bbox = torch.from_numpy(np.stack([normalize_bbox(b) for b in data["boxes"]]).astype(np.float32))
     with torch.no_grad():
         actions = q(frames, bbox).argmax(dim=1).numpy()
-        per_voter = [v.numpy() for v in voters(q, frames, bbox)]
+        per_voter = q.voter_q(frames, bbox).numpy() if isinstance(q, QEnsemble) else q(frames, bbox).numpy()[None]
     recorded = np.asarray(data["actions"])
     rows = []
     for i in np.flatnonzero(actions != recorded):

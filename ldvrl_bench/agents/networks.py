@@ -326,12 +326,16 @@ class QEnsemble(nn.Module):
         self.hover_lift: torch.Tensor
         self.register_buffer("hover_lift", lift, persistent=False)
 
-    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+    def voter_q(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        """Each voter's Q-values, (voters, batch, actions): the members, then (``mirror``) their mirror twins."""
         voters = [m(frames, bbox) for m in self.members]
         if self.mirror:
             flipped, boxes = torch.flip(frames, dims=(3,)), mirror_boxes(bbox)
             voters += [m(flipped, boxes)[:, list(MIRRORED_ACTION)] for m in self.members]
-        qs = torch.stack(voters)  # (voters, batch, actions)
+        return torch.stack(voters)
+
+    def forward(self, frames: torch.Tensor, bbox: torch.Tensor) -> torch.Tensor:
+        qs = self.voter_q(frames, bbox)
         mean = qs.mean(dim=0)
         if self.rule == "mean":
             return mean
