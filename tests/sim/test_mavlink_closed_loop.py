@@ -39,11 +39,11 @@ def policy():
 
 def test_sim_mavlink_is_registered_and_not_a_closed_loop_source():
     assert source_factory("sim-mavlink") is make_sim_mavlink_source
-    src = make_sim_mavlink_source(spec=FrameSpec(), speeds=ActionSpeeds(), episodes=1, mavlink="udpin:127.0.0.1:0")
+    src = make_sim_mavlink_source(spec=FrameSpec(), speeds=ActionSpeeds(), episodes=1, mavlink="udpin:127.0.0.1:14599")
     try:
         assert not isinstance(src, ClosedLoopSource) and not hasattr(src, "actuate")
         # the sink listens (udpin) -> the vehicle sends to it (udpout)
-        assert src.vehicle.connection_string == "udpout:127.0.0.1:0"
+        assert src.vehicle.connection_string == "udpout:127.0.0.1:14599"
         assert src.env_seeds == eval_env_seeds([0], 1)
     finally:
         src.close()

@@ -14,14 +14,16 @@ both use it, so the two ends of the link cannot disagree.
   24-31 (``px4_custom_mode.h``); ArduCopter's ``custom_mode`` is the mode number itself
   (ArduPilot's "Get and Set FlightMode"). :func:`vehicle_mode` names both;
   :func:`mode_request_params` gives ``MAV_CMD_DO_SET_MODE``'s params.
-* **Connection strings**: :func:`check_connection` accepts the pymavlink network forms and serial
-  devices, and refuses what pymavlink would open as a log file or run as a program.
+* **Connection strings**: :func:`check_connection` accepts the pymavlink network forms and real serial
+  devices, and refuses everything pymavlink would open as a log file or run as a program.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 from dataclasses import dataclass
 from typing import Any
 
@@ -132,39 +134,94 @@ def mode_request_params(request: str, autopilot: int) -> tuple[float, float, flo
 
 
 # -- connection strings ---------------------------------------------------------------------------------------
-_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_SERIAL = re.compile(r"^(/dev/[A-Za-z0-9_./-]+|COM[0-9]+)(,([0-9]+))?$")
+#: The network forms this sink opens (pymavlink's udp/tcp transports); broadcast and multicast are left out.
+NET_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+CONNECTION_FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+                    "or a serial device /dev/ttyACM0[,BAUD]")
+_HOST_LABEL = re.compile(r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+_DEVICE = re.compile(r"^(/dev/[A-Za-z0-9_./-]+)(,([0-9]+))?$")
+_WINDOWS_PORT = re.compile(r"^(COM[0-9]+)(,([0-9]+))?$")
+#: Names pymavlink opens as a log (by suffix) whatever the path is: never handed to it.
+_LOG_SUFFIXES = (".bin", ".px4log", ".log", ".tlog", ".raw", ".mavlink", ".elf", ".csv")
 
 
-def check_connection(conn: str) -> tuple[str, int | None]:
+def valid_host(host: str) -> bool:
+    """True for a dotted IPv4 address (each part 0-255) or an RFC 1123 host name (``localhost``,
+    ``px4.local``). An all-numeric name that is not a valid address (``999.1.1.1``) is refused."""
+    parts = host.split(".")
+    if all(p.isdigit() for p in parts):
+        return len(parts) == 4 and all(len(p) <= 3 and int(p) <= 255 for p in parts)
+    return len(host) <= 253 and all(_HOST_LABEL.fullmatch(p) for p in parts)
+
+
+def _serial_device(conn: str, path: str) -> str:
+    """The real path of the serial device ``path`` names, or ValueError saying why it is not one.
+
+    A device is accepted only if, after resolving every symlink and ``..``, it is an existing
+    character device under ``/dev`` in folders that only their owner can write (so not ``/dev/shm``
+    or ``/dev/mqueue``, where anyone can plant a node), and its name is none that pymavlink would
+    open as a log or run as a program (a ``:``, a log suffix, a ``/bin/`` folder)."""
+    real = os.path.realpath(path)
+    where = f"--mavlink connection {conn!r}"
+    if not real.startswith("/dev/") or not _DEVICE.match(real):
+        raise ValueError(f"{where} resolves to {real!r}, outside /dev: a serial device must be a /dev node")
+    try:
+        st = os.stat(real)
+    except OSError:
+        raise ValueError(f"{where}: no such device {real!r} (is the autopilot plugged in?)") from None
+    if not stat.S_ISCHR(st.st_mode):
+        raise ValueError(f"{where}: {real!r} is not a character device: a serial port is one (e.g. /dev/ttyACM0)")
+    folder = os.path.dirname(real)
+    while folder != "/":
+        if os.stat(folder).st_mode & (stat.S_IWOTH | stat.S_IWGRP):
+            raise ValueError(f"{where}: {real!r} lies in {folder!r}, a folder others can write, so anyone could "
+                             f"have planted it: a serial device must be in /dev's own folders")
+        folder = os.path.dirname(folder)
+    if "/bin/" in real or real.lower().endswith(_LOG_SUFFIXES):
+        raise ValueError(f"{where}: {real!r} has a name pymavlink would open as a log or a program")
+    return real
+
+
+def check_connection(conn: str, *, listen_on_any_port: bool = False) -> tuple[str, int | None]:
     """(the device string for ``mavutil.mavlink_connection``, the serial baud rate or None).
 
-    Accepted: ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT`` (send to), ``udp:``/``udpbcast:``,
-    ``tcp:HOST:PORT`` (connect), ``tcpin:HOST:PORT`` (listen), a serial device (``/dev/ttyACM0``,
-    ``/dev/serial/by-id/...``, ``COM3``) with an optional ``,BAUD`` (default 57600). Refused: anything
-    else, notably a bare ``HOST:PORT`` (the direction would be a guess) and file names (pymavlink
-    would replay them as logs or even run them).
+    Accepted: ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT`` (send to), ``udp:HOST:PORT``
+    (listen, pymavlink's older spelling), ``tcp:HOST:PORT`` (connect), ``tcpin:HOST:PORT`` (listen),
+    with HOST a dotted IPv4 address or a host name and PORT in 1-65535; a serial device
+    (``/dev/ttyACM0``, ``/dev/serial/by-id/...``; ``COM3`` on Windows) with an optional ``,BAUD``
+    (default 57600), returned as its real path (see :func:`_serial_device`). Refused: anything else,
+    notably a bare ``HOST:PORT`` (the direction would be a guess), broadcast and multicast forms, and
+    every name of a regular file: pymavlink replays a file as a log, and *runs* one whose path
+    contains ``/bin/``, so nothing that could be a file is ever handed to it. With
+    ``listen_on_any_port`` a listening form (``udpin``, ``udp``, ``tcpin``) may name port 0: the
+    system picks a free one (the sim vehicle's tests and ``sim serve`` use that).
 
     Raises:
-        ValueError: naming the string and the valid forms.
+        ValueError: one line naming the string, what is wrong and the valid forms.
     """
-    forms = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial device /dev/ttyACM0[,BAUD]"
     if not isinstance(conn, str) or not conn.strip():
-        raise ValueError(f"--mavlink connection {conn!r} is empty: give {forms}")
+        raise ValueError(f"--mavlink connection {conn!r} is empty: give {CONNECTION_FORMS}")
     scheme, _, rest = conn.partition(":")
-    if scheme in _NET_SCHEMES:
+    if scheme in NET_SCHEMES:
         host, _, port = rest.rpartition(":")
-        if not host or not port.isdigit() or not 1 <= int(port) <= 65535 or not re.fullmatch(r"[A-Za-z0-9_.-]+", host):
-            raise ValueError(f"--mavlink connection {conn!r}: {scheme}: needs HOST:PORT with a port in 1-65535 "
+        lowest = 0 if listen_on_any_port and scheme in ("udpin", "udp", "tcpin") else 1
+        if not host or not port.isdigit() or not lowest <= int(port) <= 65535:
+            raise ValueError(f"--mavlink connection {conn!r}: {scheme}: needs HOST:PORT with a port in {lowest}-65535 "
                              f"(e.g. {scheme}:127.0.0.1:14540)")
+        if not valid_host(host):
+            raise ValueError(f"--mavlink connection {conn!r}: {host!r} is not an IPv4 address (four numbers "
+                             f"0-255) or a host name")
         return conn, None
-    m = _SERIAL.match(conn)
-    if m:
-        baud = int(m.group(3)) if m.group(3) else 57600
-        if baud <= 0:
-            raise ValueError(f"--mavlink connection {conn!r}: the baud rate must be positive")
-        return m.group(1), baud
-    raise ValueError(f"--mavlink connection {conn!r} is not one this sink opens: give {forms}")
+    device = _DEVICE.match(conn) or (_WINDOWS_PORT.match(conn) if os.name == "nt" else None)
+    if device is None:
+        hint = " (COMn ports are Windows' names; here a serial port is /dev/tty...)" if _WINDOWS_PORT.match(conn) \
+            else ""
+        raise ValueError(f"--mavlink connection {conn!r} is not one this sink opens{hint}: give {CONNECTION_FORMS}")
+    baud = int(device.group(3)) if device.group(3) else 57600
+    if baud <= 0:
+        raise ValueError(f"--mavlink connection {conn!r}: the baud rate must be positive")
+    path = device.group(1)
+    return (path if os.name == "nt" else _serial_device(conn, path)), baud
 
 
 @dataclass(frozen=True)

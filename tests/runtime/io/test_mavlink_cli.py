@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,6 +46,7 @@ def ap():
     (["--mavlink", "bogus"], "--mavlink connection 'bogus' is not one this sink opens"),
     (["--mavlink", "127.0.0.1:14540"], "'127.0.0.1:14540'"),
     (["--mavlink", "udpout:127.0.0.1:99999"], "port in 1-65535"),
+    (["--mavlink", "udpout:999.1.1.1:1"], "'999.1.1.1' is not an IPv4 address"),
     (["--mavlink-rate", "2"], "--mavlink-rate 2.0 Hz is out of range"),
     (["--mavlink-rate", "51"], "--mavlink-rate 51.0 Hz is out of range"),
     (["--frame-timeout", "0"], "--frame-timeout must be a positive number of seconds, got 0.0"),
@@ -53,6 +56,25 @@ def ap():
 def test_bad_mavlink_options_are_one_line_and_exit_2_before_the_model_loads(args, named):
     res = run("--model", "no-such-model.onnx", "--sink", "mavlink", *args)
     assert named in one_line_error(res)
+
+
+def test_a_planted_program_named_as_the_link_is_refused_and_never_run(files, tmp_path):
+    # pymavlink runs an existing file whose path holds /bin/: the sink must never hand it one
+    base = Path(tempfile.mkdtemp(dir="/dev/shm" if Path("/dev/shm").is_dir() else None))
+    try:
+        (base / "bin").mkdir()
+        marker = tmp_path / "ran"
+        program = base / "bin" / "px4"
+        program.write_text(f"#!/bin/sh\ntouch {marker}\n")
+        program.chmod(0o755)
+        model, rec = files
+        for conn in (f"{program},57600", "/dev/../" + str(program).lstrip("/")):
+            line = one_line_error(run("--model", model, "--source", rec, "--sink", "mavlink", "--mavlink", conn,
+                                      "--mavlink-wait", "0.3", "--no-progress"))
+            assert repr(conn) in line
+        assert not marker.exists()
+    finally:
+        shutil.rmtree(base)
 
 
 @pytest.mark.parametrize("args", [["--mavlink", "udpin:0.0.0.0:14540"], ["--request-mode", "offboard"]])

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import stat
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -97,13 +102,16 @@ def test_a_mode_request_for_the_other_autopilot_names_the_right_one():
 @pytest.mark.parametrize(("conn", "parsed"), [
     ("udpin:0.0.0.0:14540", ("udpin:0.0.0.0:14540", None)),
     ("udpout:127.0.0.1:14540", ("udpout:127.0.0.1:14540", None)),
+    ("udp:127.0.0.1:14550", ("udp:127.0.0.1:14550", None)),
     ("tcp:localhost:5760", ("tcp:localhost:5760", None)),
+    ("tcp:px4-sitl.local:5760", ("tcp:px4-sitl.local:5760", None)),
     ("tcpin:0.0.0.0:1", ("tcpin:0.0.0.0:1", None)),
     ("udpout:10.0.0.2:65535", ("udpout:10.0.0.2:65535", None)),
-    ("/dev/ttyACM0", ("/dev/ttyACM0", 57600)),
-    ("/dev/ttyUSB0,921600", ("/dev/ttyUSB0", 921600)),
-    ("/dev/serial/by-id/usb-Holybro_Pixhawk6C-if00", ("/dev/serial/by-id/usb-Holybro_Pixhawk6C-if00", 57600)),
-    ("COM3", ("COM3", 57600)),
+    ("udpout:255.255.255.254:9", ("udpout:255.255.255.254:9", None)),
+    # a serial device is handed on as its real path; /dev/null is a character device every machine has
+    ("/dev/null", ("/dev/null", 57600)),
+    ("/dev/null,921600", ("/dev/null", 921600)),
+    ("/dev/../dev/./null,115200", ("/dev/null", 115200)),
 ])
 def test_connection_strings_that_open(conn: str, parsed: tuple[str, int | None]):
     assert wire.check_connection(conn) == parsed
@@ -114,17 +122,76 @@ def test_connection_strings_that_open(conn: str, parsed: tuple[str, int | None])
     ("127.0.0.1:14540", "is not one this sink opens"),    # bare HOST:PORT: which direction?
     ("flight.tlog", "is not one this sink opens"),        # pymavlink would replay a log
     ("/bin/sh", "is not one this sink opens"),            # ... or run a program
+    ("udpbcast:127.0.0.1:14550", "is not one this sink opens"),  # no broadcast
+    ("mcast:", "is not one this sink opens"),             # no multicast
     ("udpin:14540", "needs HOST:PORT"),
     ("udpout:127.0.0.1:0", "port in 1-65535"),
     ("udpout:127.0.0.1:65536", "port in 1-65535"),
     ("tcp:127.0.0.1:http", "needs HOST:PORT"),
+    ("udpout:999.1.1.1:1", "'999.1.1.1' is not an IPv4 address"),
+    ("udpout:1.2.3:14540", "'1.2.3' is not an IPv4 address"),
+    ("udpout:256.0.0.1:14540", "'256.0.0.1' is not an IPv4 address"),
+    ("tcp:-bad-.host:5760", "'-bad-.host' is not an IPv4 address"),
+    ("tcp:a..b:5760", "'a..b' is not an IPv4 address"),
     ("", "is empty"),
-    ("/dev/ttyACM0,0", "baud rate must be positive"),
+    ("/dev/null,0", "baud rate must be positive"),
+    ("/dev/ldvrl-no-such-tty", "no such device '/dev/ldvrl-no-such-tty'"),
+    ("/dev/shm", "'/dev/shm' is not a character device"),
+    ("/dev/../etc/passwd", "resolves to '/etc/passwd', outside /dev"),
+    ("/dev/stdin/../../etc/hostname", "outside /dev"),
 ])
 def test_connection_strings_that_are_refused_name_the_string(conn: str, says: str):
     with pytest.raises(ValueError) as e:
         wire.check_connection(conn)
     assert repr(conn) in str(e.value) and says in str(e.value)
+
+
+@pytest.mark.skipif(os.name == "nt", reason="COMn is a serial port on Windows")
+def test_a_windows_port_name_is_refused_elsewhere_with_a_hint():
+    # pymavlink would replay a file named COM3 in the working folder as a log
+    with pytest.raises(ValueError, match=r"'COM3,57600'.*COMn ports are Windows' names"):
+        wire.check_connection("COM3,57600")
+
+
+@pytest.fixture()
+def planted(tmp_path):
+    """A program under a folder named bin in the world-writable /dev/shm, which writes a marker if run."""
+    base = Path(tempfile.mkdtemp(dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
+    (base / "bin").mkdir()
+    marker = tmp_path / "ran"
+    program = base / "bin" / "autopilot"
+    program.write_text(f"#!/bin/sh\ntouch {marker}\n")
+    program.chmod(0o755)
+    (base / "flight.tlog").write_bytes(b"\xfe" * 64)
+    yield base, program, marker
+    shutil.rmtree(base)
+
+
+def test_planted_programs_and_logs_are_refused_and_never_run(planted):
+    base, program, marker = planted
+    climbing = "/dev/../" + str(program).lstrip("/")  # starts with /dev/, climbs out
+    for conn in (str(program), f"{program},57600", climbing, str(base / "flight.tlog"),
+                 f"/dev/../{str(base / 'flight.tlog').lstrip('/')}"):
+        with pytest.raises(ValueError) as e:
+            wire.check_connection(conn)
+        assert repr(conn) in str(e.value)
+    assert not marker.exists()
+
+
+def test_a_device_node_in_a_folder_anyone_can_write_is_refused(tmp_path):
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm here")
+    node = Path(tempfile.mkdtemp(dir="/dev/shm")) / "ttyFAKE0"
+    try:
+        os.mknod(node, 0o600 | stat.S_IFCHR, os.makedev(1, 3))  # the same device as /dev/null
+    except (PermissionError, OSError):
+        shutil.rmtree(node.parent)
+        pytest.skip("creating a device node needs root")
+    try:
+        with pytest.raises(ValueError, match="a folder others can write"):
+            wire.check_connection(str(node))
+    finally:
+        shutil.rmtree(node.parent)
 
 
 @pytest.mark.parametrize("rate", [2.5, 20, 50.0])
