@@ -33,8 +33,12 @@ from typing import Any
 import numpy as np
 
 from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds, VelocityCommand
+from ldvrl_runtime.detectors.registry import detector_maker
 from ldvrl_runtime.io.base import EpisodeEnd, EpisodeStart, Event, Frame, Sink
 from ldvrl_runtime.io.rosbag import BagWriter
+from ldvrl_runtime.paths import shipped_or_given
+from ldvrl_runtime.pipeline import Tracker, serve
+from ldvrl_runtime.policy import OnnxPolicy
 
 DEPTH_TOPIC = "/camera/depth/image"
 RGB_TOPIC = "/camera/color/image"
@@ -128,10 +132,7 @@ def record_bag(model: str | os.PathLike[str], out: str | os.PathLike[str], *, ep
     Returns:
         path, bytes, decisions, the in-process run's episodes (env seed, outcome, success, length) and actions.
     """
-    from ldvrl_bench.sim.source import make_sim_source
-    from ldvrl_runtime.cli import _detector_maker, shipped_or_given
-    from ldvrl_runtime.pipeline import Tracker, serve
-    from ldvrl_runtime.policy import OnnxPolicy
+    from ldvrl_bench.sim.source import make_sim_source  # lazy: the simulator needs pybullet (the sim extra)
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -141,7 +142,7 @@ def record_bag(model: str | os.PathLike[str], out: str | os.PathLike[str], *, ep
     if path.suffix != ".onnx" or not path.is_file():
         raise ValueError(f"--model must be an exported .onnx policy (weights/dqn.onnx), got {str(model)!r}")
     policy = OnnxPolicy(path)
-    make_detector, fixed = _detector_maker(detector, policy, 1)
+    make_detector, fixed = detector_maker(detector, policy.spec, 1)
     with BagWriter(out, storage=storage, force=force) as bag:
         sim = make_sim_source(spec=policy.spec, speeds=policy.speeds, episodes=episodes, seeds=(seed,))
         tee = _RecordingTee(sim, bag, depth_encoding, rgb)

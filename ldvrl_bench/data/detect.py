@@ -1,7 +1,8 @@
 """``ldvrl-bench dataset detect``: a YOLO / COCO detection dataset rendered by the simulator.
 
-Why: every YOLO the toolkit shipped ran seeded, untrained weights; the simulator labels its own frames for
-free, so we render frames of our target, label them from the segmentation mask and train on them (issue 11).
+Why: a YOLO that flies must be trained on frames of our target, and the simulator labels its own frames for
+free, so we render frames of the target, label them from the segmentation mask and train on them (the trained
+detectors in ``weights/`` were trained on this dataset).
 
 What a frame is: one 128x72 capture of the env camera (``World.capture``: TinyRenderer, the env's FOV, near
 plane and depth clip), saved as an RGB PNG and as a grey PNG of the uint8 depth code of ``ldvrl_runtime.frames``
@@ -51,6 +52,7 @@ from ldvrl_runtime.configs import config_from_dict, config_to_dict
 from ldvrl_runtime.detectors import Detection, SegMaskDetector
 from ldvrl_runtime.fileio import atomic_directory, check_new_folder
 from ldvrl_runtime.frames import INPUT_KINDS, quantize_depth
+from ldvrl_runtime.paths import portable_path
 
 #: THE format tag of the manifest (the dataset contract).
 DATASET_FORMAT = "ldvrl-detect-dataset v1"
@@ -416,7 +418,10 @@ def generate_frames(cfg: DetectDatasetConfig,
         if q["dqn_flight"]:
             if dqn is None:
                 dqn = _dqn_policy(cfg.dqn_model)
-                models["dqn_flight"] = dqn[2]
+                desc = dict(dqn[2])
+                if isinstance(desc.get("model"), str):  # the manifest names no folder of this machine
+                    desc["model"] = portable_path(desc["model"])
+                models["dqn_flight"] = desc
             act, dqn_env, _ = dqn
             # the DQN flies the env it was trained in (its own config), in this world
             env = TrackingEnv(config=EnvConfig.from_dict(dict(dqn_env)).replace(world_seed=ws), obs_mode="full")

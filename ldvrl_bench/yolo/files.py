@@ -21,24 +21,16 @@ from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
 from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file, sidecar_path
 from ldvrl_runtime.detectors.registry import generated_model_paths, shipped_cfg_name
 from ldvrl_runtime.fileio import write_json_atomic
+from ldvrl_runtime.paths import portable_path
 
 INIT_SCHEME = "ldvrl_bench.yolo.weights_io.init_params v1 (He kernels, zero-init residual BN, small heads)"
-
-
-def _rel(p: Path) -> str:
-    """A path for a sidecar: relative to the checkout when inside it (stable across clones), else absolute."""
-    root = paths.checkout_root()
-    try:
-        return str(p.resolve().relative_to(root)) if root is not None else str(p.resolve())
-    except ValueError:
-        return str(p)
 
 
 def _write_sidecar(out: Path, kind: str, cfg_path: str | os.PathLike[str], fields: dict[str, Any]) -> None:
     """``<out>.manifest.json``: what every generated file records (name, kind, sha256, size, its cfg), then
     ``fields``."""
     manifest = {"file": out.name, "kind": kind, "sha256": sha256_file(out), "bytes": out.stat().st_size,
-                "cfg": _rel(Path(cfg_path)), "cfg_sha256": sha256_file(cfg_path), **fields}
+                "cfg": portable_path(cfg_path), "cfg_sha256": sha256_file(cfg_path), **fields}
     write_json_atomic(sidecar_path(out), manifest)
 
 
@@ -90,7 +82,7 @@ def export_onnx_file(cfg_path: str | os.PathLike[str], weights_path: str | os.Pa
     out = export_onnx(cfg_path, weights_path, out_path, size=size, dynamic_size=dynamic_size, trained=trained,
                       weights_sha256=wsha)
     _write_sidecar(out, "onnx", cfg_path, {
-        "weights": _rel(Path(weights_path)),
+        "weights": portable_path(weights_path),
         "weights_sha256": wsha,
         "opset": OPSET,
         "input_size": "dynamic" if dynamic_size else "x".join(str(v) for v in (size or ())) or "cfg",

@@ -29,6 +29,7 @@ from ldvrl_runtime.detectors.darknet_cfg import DARKNET_BN_EPS, DarknetCfg
 from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file, sidecar_path, update_dir_manifest
 from ldvrl_runtime.detectors.onnx_yolo import META_CFG, META_TRAINED, META_WEIGHTS_SHA
 from ldvrl_runtime.fileio import atomic_open, write_bytes_atomic, write_json_atomic
+from ldvrl_runtime.paths import portable_path
 
 FP16_SUFFIX = "_fp16"
 #: The identity batch norm of a regenerated ``.weights``: 1 / sqrt(var + eps) = 1 in float32.
@@ -114,10 +115,16 @@ def darknet_from_onnx(onnx_path: str | os.PathLike[str], out: str | os.PathLike[
     side = read_sidecar(src) or {}
     write_json_atomic(sidecar_path(dst), {
         "file": dst.name, "kind": "darknet-weights", "sha256": sha256_file(dst), "bytes": dst.stat().st_size,
-        "cfg": str(src.with_suffix(".cfg")), "from_onnx": str(src), "from_onnx_sha256": sha256_file(src),
+        "cfg": portable_path(src.with_suffix(".cfg")), "from_onnx": portable_path(src),
+        "from_onnx_sha256": sha256_file(src),
         "trained": side.get("trained", True), "note": "regenerated from the shipped fp16 ONNX by "
         "`ldvrl-bench darknet-detector`: float16 values widened to float32, batch norm folded"})
     return dst
+
+
+def _portable(recorded: Any) -> Any:
+    """A path a run's sidecar recorded, as shipped metadata records it (``portable_path``; None stays None)."""
+    return portable_path(recorded) if isinstance(recorded, str) else recorded
 
 
 def ship_detector(run: str | os.PathLike[str], name: str, weights_dir: str | os.PathLike[str],
@@ -152,13 +159,15 @@ def ship_detector(run: str | os.PathLike[str], name: str, weights_dir: str | os.
     record = {"file": onnx_out.name, "kind": "onnx", "sha256": sha256_file(onnx_out), "bytes": onnx_out.stat().st_size,
               "cfg": cfg_out.name, "cfg_sha256": sha256_file(cfg_out), "trained": True,
               "storage": "float16 conv kernels and biases, float32 compute and I/O",
-              "input_kind": side.get("input_kind"), "dataset": side.get("dataset"),
-              "dataset_manifest_sha256": side.get("dataset_manifest_sha256"), "source_run": str(r),
+              "input_kind": side.get("input_kind"), "dataset": _portable(side.get("dataset")),
+              "dataset_manifest_sha256": side.get("dataset_manifest_sha256"), "source_run": portable_path(r),
               "source_weights_sha256": meta[META_WEIGHTS_SHA],
               "darknet_weights": f"ldvrl-bench darknet-detector --onnx {onnx_out.name} (regenerates the .weights "
                                  f"into the cache)"}
     if evaluation is not None:
-        record["evaluation"] = evaluation
+        record["evaluation"] = dict(evaluation)
+        if "file" in evaluation:
+            record["evaluation"]["file"] = _portable(evaluation["file"])
     write_json_atomic(sidecar_path(onnx_out), record)
     update_dir_manifest(wd, [onnx_out.name, sidecar_path(onnx_out).name, cfg_out.name])
     return {"onnx": onnx_out, "cfg": cfg_out, "sidecar": sidecar_path(onnx_out)}

@@ -49,6 +49,7 @@ from ldvrl_runtime.detectors.yolo import YoloDetector
 from ldvrl_runtime.detectors.yolo_layout import YoloLayout
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic, write_text_atomic
 from ldvrl_runtime.frames import INPUT_KINDS, dequantize_depth
+from ldvrl_runtime.paths import portable_path
 from ldvrl_runtime.provenance import result_record
 
 PRECISIONS = ("bf16", "fp32")
@@ -418,8 +419,8 @@ def finish_run(run: Path, model: DarknetYolo, cfg: DetectorTrainConfig, rows: li
 
     weights = model.save_darknet_weights(run / "model.weights", seen=rows[-1]["step"] * cfg.batch if rows else 0)
     ds_sha = dataset_sha256(cfg.data)
-    fields = {"trained": True, "dataset": str(cfg.data), "dataset_manifest_sha256": ds_sha,
-              "input_kind": cfg.input_kind, "source_run": str(run)}
+    fields = {"trained": True, "dataset": portable_path(cfg.data), "dataset_manifest_sha256": ds_sha,
+              "input_kind": cfg.input_kind, "source_run": portable_path(run)}
     _write_sidecar(weights, "darknet-weights", run / "model.cfg", {"param_count": model.cfg.param_count, **fields})
     onnx_path = export_onnx_file(run / "model.cfg", weights, run / "model.onnx", dynamic_size=True)
     g = _geometry(train, cfg)
@@ -444,7 +445,8 @@ def evaluate_onnx(path: str | os.PathLike[str], cfg: DetectorTrainConfig, split:
     det = OnnxYoloDetector(path, size=(cfg.width, cfg.height), conf_threshold=0.001, intra_op_threads=1)
     m = coco_eval.evaluate_detector(det, data)
     return {"map50": m["map50"], "map50_95": m["map50_95"], "split": split, "input_kind": cfg.input_kind,
-            "n_images": m["n_images"], "file": str(path), "evaluator": "ldvrl_bench.yolo.coco_eval (pycocotools)"}
+            "n_images": m["n_images"], "file": portable_path(path),
+            "evaluator": "ldvrl_bench.yolo.coco_eval (pycocotools)"}
 
 
 def train_step_ms_per_image(input_kind: str = "rgb", precision: str = "bf16", channels_last: bool = True,

@@ -1,7 +1,7 @@
 """Ultralytics YOLO11n / YOLOv8n trained on OUR detection dataset, offline, exported to ONNX for the runtime.
 
-``ldvrl-bench train-detector --arch yolo11n|yolov8n`` (issue 12): the question a user starting today asks is
-whether the paper's YOLOv4-tiny is still the right choice, so the Ultralytics nano models are trained on the same
+``ldvrl-bench train-detector --arch yolo11n|yolov8n``: whether the paper's YOLOv4-tiny is still the right choice
+against today's nano detectors is measured, not assumed: the Ultralytics nano models are trained on the same
 simulator frames with the same split and scored by the same ``eval-detector`` (pycocotools).
 
 * **Its own venv** (README "Ultralytics detectors"): Ultralytics imports torchvision unconditionally and no CPU
@@ -314,8 +314,9 @@ def train_ultralytics(cfg: UltralyticsTrainConfig, out: str | os.PathLike[str], 
     onnx_path = export_onnx(ultra, best, run / "model.onnx", cfg, ds_sha)
     rows = read_results_csv(run / ULTRA_DIR / "results.csv")
     stats = model_stats(ultra, best, (96, 128))
-    fields = {"trained": True, "arch": cfg.arch, "dataset": str(cfg.data), "dataset_manifest_sha256": ds_sha,
-              "input_kind": cfg.input_kind, "source_run": str(run), "ultralytics_version": ultra.__version__,
+    fields = {"trained": True, "arch": cfg.arch, "dataset": paths.portable_path(cfg.data),
+              "dataset_manifest_sha256": ds_sha, "input_kind": cfg.input_kind, "source_run": paths.portable_path(run),
+              "ultralytics_version": ultra.__version__,
               "param_count": stats["params"]}
     write_sidecar(onnx_path, fields)
     results = {"arch": cfg.arch, "epochs": len(rows), "train_seconds": seconds,
@@ -338,7 +339,7 @@ def evaluate_ultralytics_onnx(path: str | os.PathLike[str], data: str | os.PathL
     det = OnnxUltralyticsDetector(path, size=size, conf_threshold=0.001, intra_op_threads=1)
     m = coco_eval.evaluate_detector(det, ds)
     return {"map50": m["map50"], "map50_95": m["map50_95"], "split": split, "input_kind": "rgb",
-            "n_images": m["n_images"], "size": f"{size[0]}x{size[1]}", "file": str(path),
+            "n_images": m["n_images"], "size": f"{size[0]}x{size[1]}", "file": paths.portable_path(path),
             "evaluator": "ldvrl_bench.yolo.coco_eval (pycocotools)"}
 
 
@@ -371,10 +372,14 @@ def ship_ultralytics(run: str | os.PathLike[str], name: str, weights_dir: str | 
     write_bytes_atomic(out, to_fp16_storage(onnx.load(str(src))).SerializeToString())
     fields = {k: side.get(k) for k in ("arch", "input_kind", "dataset", "dataset_manifest_sha256",
                                        "ultralytics_version", "param_count")}
+    if isinstance(fields["dataset"], str):  # a run made before paths were written portable
+        fields["dataset"] = paths.portable_path(fields["dataset"])
     fields.update(trained=True, storage="float16 conv kernels and biases, float32 compute and I/O",
-                  source_run=str(r), source_onnx_sha256=side.get("sha256"))
+                  source_run=paths.portable_path(r), source_onnx_sha256=side.get("sha256"))
     if evaluation is not None:
         fields["evaluation"] = evaluation
+        if isinstance(evaluation.get("file"), str):
+            fields["evaluation"] = {**evaluation, "file": paths.portable_path(evaluation["file"])}
     write_sidecar(out, fields)
     update_dir_manifest(wd, [out.name, sidecar_path(out).name])
     return {"onnx": out, "sidecar": sidecar_path(out)}

@@ -8,16 +8,34 @@ episodes`` and reports how often the runtime took the recorded action.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
+import ldvrl_runtime
 from ldvrl_runtime.cli_errors import OneLineErrorsCommand
+from ldvrl_runtime.detectors.registry import DetectorOptions, detector_maker, get_detector, model_summary
+from ldvrl_runtime.io import RecordedSource, make_sink, source_factory, source_names
+from ldvrl_runtime.io.dispatch import open_sensor_source
+from ldvrl_runtime.io.mavlink import LinkLost, sigterm_as_exit
+from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
+from ldvrl_runtime.paths import shipped_or_given
+from ldvrl_runtime.pipeline import FaultPolicy, Tracker, serve
+from ldvrl_runtime.policy import OnnxPolicy
+from ldvrl_runtime.provenance import peak_rss_bytes, result_record, rss_bytes, write_json_atomic
 from ldvrl_runtime.seeds import parse_seeds
+from ldvrl_runtime.stats import bootstrap_ci
+
+__all__ = ["app", "main", "parse_seeds", "shipped_or_given", "summarize"]
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False,
                   help="ldvrl-run: the deployable tracker runtime (numpy + OpenCV + ONNX Runtime only).")
@@ -31,11 +49,7 @@ DEFAULT_MAVLINK = "udpout:127.0.0.1:14540"
 def _version(value: bool) -> None:
     if not value:
         return
-    import cv2
-    import onnxruntime as ort
-
-    import ldvrl_runtime
-    from ldvrl_runtime.io import source_names
+    import onnxruntime as ort  # lazy: loaded by the first ORT session, not by --help
 
     typer.echo(f"ldvrl_runtime {ldvrl_runtime.__version__}")
     typer.echo(f"numpy {np.__version__}, opencv {cv2.__version__}, onnxruntime {ort.__version__}")
@@ -44,27 +58,12 @@ def _version(value: bool) -> None:
     raise typer.Exit()
 
 
-def shipped_or_given(path: Path, folder: str) -> Path:
-    """``path``, or the shipped file of that name when ``path`` does not exist (an installed package run from
-    anywhere: ``--model weights/dqn.onnx`` finds ``<prefix>/share/ldvrl-bench/weights/dqn.onnx``)."""
-    if path.exists():
-        return path
-    from ldvrl_runtime import paths
-
-    shipped = paths.shipped_dir(folder) / path.name
-    return shipped if shipped.is_file() else path
-
-
 def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int], *, detector: str = "seg",
                  detector_input: str | None = None, topics: dict[str, str | None] | None = None,
                  mavlink: str | None = None) -> tuple[Any, str]:
     """(the Source, where outcomes come from: "closed_loop", "recording" or "none" for live / unlabelled
     streams). Real sensors (bags, videos, image folders, cameras) go through THE dispatch of
-    ``ldvrl_runtime.io.sensor.open_sensor_source``; then recordings; then the installed source names."""
-    from ldvrl_runtime.detectors.registry import DetectorOptions, get_detector
-    from ldvrl_runtime.io import RecordedSource, source_factory
-    from ldvrl_runtime.io.sensor import open_sensor_source
-
+    ``ldvrl_runtime.io.dispatch.open_sensor_source``; then recordings; then the installed source names."""
     kind = get_detector(detector).frame_kind(DetectorOptions(input_kind=detector_input or policy.spec.input_kind))
     sensor = open_sensor_source(source, policy.spec, policy_kind=policy.spec.input_kind, detector_name=detector,
                                 detector_kind=kind, topics=topics, episodes=episodes)
@@ -89,8 +88,6 @@ def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int
 def _mavlink_options(sink: str, connection: str, rate_hz: float, wait_s: float, request_mode: str | None,
                      heartbeat_timeout_s: float, frame_timeout_s: float, action: str, action_after_s: float) -> Any:
     """The mavlink sink's checked options (None for the other sinks, which refuse the link-only options)."""
-    from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
-
     if sink != "mavlink":
         if connection != DEFAULT_MAVLINK or request_mode is not None:
             raise ValueError(f"--mavlink and --request-mode are options of --sink mavlink, not --sink {sink}")
@@ -101,36 +98,9 @@ def _mavlink_options(sink: str, connection: str, rate_hz: float, wait_s: float, 
                           request_mode=request_mode)
 
 
-def _detector_maker(name: str, policy: Any, threads: int, input_kind: str | None = None,
-                    seed: int | None = None) -> tuple[Any, Any]:
-    """(``EpisodeStart -> Detector``, the detector when it does not depend on the episode), via the registry.
-
-    A YOLO reads ``input_kind`` frames (default: the policy's); the Tracker feeds it that channel of each
-    frame, so an RGB YOLO under a depth policy sees RGB. ``seed``: the seeded untrained weights even when
-    a trained model is shipped (else the registry prefers the trained one).
-    """
-    from ldvrl_runtime.detectors.registry import DetectorOptions, build_detector, get_detector
-
-    entry = get_detector(name)
-    base = DetectorOptions(input_kind=input_kind or policy.spec.input_kind, threads=threads, seed=seed,
-                           max_depth_m=policy.spec.max_depth_m)
-    if entry.frame_kind(base) != "segmentation":
-        fixed = build_detector(name, base)
-        return (lambda ev: fixed), fixed
-
-    def for_episode(ev: Any) -> Any:
-        if ev.target_id is None:
-            raise ValueError(f"detector {name!r} needs the target's segmentation id, which this source does not give")
-        return build_detector(name, DetectorOptions(target_id=int(ev.target_id), threads=threads))
-
-    return for_episode, None
-
-
 def summarize(records: list[dict[str, Any]], tracker_report: dict[str, Any], *, outcomes_from: str,
               n_boot: int = 10_000) -> dict[str, Any]:
     """The run's summary: success rate with its bootstrap 95% CI, lengths, latency, faults, agreement."""
-    from ldvrl_runtime.stats import bootstrap_ci
-
     if not records:
         raise ValueError("no episode finished: nothing to summarise")
     succ = [float(r["success"]) for r in records if r.get("success") is not None]
@@ -158,9 +128,6 @@ def summarize(records: list[dict[str, Any]], tracker_report: dict[str, Any], *, 
 
 
 def _print_summary(s: dict[str, Any], title: str) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     t = Table(title=title)
     t.add_column("metric")
     t.add_column("value", justify="right")
@@ -230,12 +197,6 @@ def run(
                                  help="Print the runtime's version, its libraries and installed sources."),
 ) -> None:
     """Fly an exported DQN: success rate with 95% CI, per-stage latency, frame faults (or replay agreement)."""
-    from ldvrl_runtime.io import make_sink
-    from ldvrl_runtime.io.mavlink import LinkLost, sigterm_as_exit
-    from ldvrl_runtime.pipeline import FaultPolicy, Tracker, serve
-    from ldvrl_runtime.policy import OnnxPolicy
-    from ldvrl_runtime.provenance import peak_rss_bytes, result_record, rss_bytes, write_json_atomic
-
     seed_list = parse_seeds(seeds)
     if out is not None and out.exists():
         raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
@@ -245,9 +206,7 @@ def run(
         lost_hover_after = 1  # the env's lost_after_steps: a vehicle does not fly on without its target
     model = shipped_or_given(model, "weights")
     policy = OnnxPolicy(model, intra_op_threads=threads)
-    make_detector, fixed_detector = _detector_maker(detector, policy, threads, detector_input, detector_seed)
-    from ldvrl_runtime.detectors.registry import DetectorOptions, model_summary
-
+    make_detector, fixed_detector = detector_maker(detector, policy.spec, threads, detector_input, detector_seed)
     detector_model = model_summary(detector, DetectorOptions(
         input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
     src, outcomes_from = _open_source(source, policy, episodes, seed_list, detector=detector,
@@ -302,13 +261,8 @@ def run(
 
 def _progress(enabled: bool, total: int | None) -> tuple[Any, Any]:
     """(context manager, per-episode callback) of a rich progress bar on stderr (a no-op when disabled)."""
-    import contextlib
-
     if not enabled:
         return contextlib.nullcontext(), None
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     bar = Progress(TextColumn("ldvrl-run"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[last]}"),
                    TimeElapsedColumn(), console=Console(stderr=True), transient=True)
     task = bar.add_task("episodes", total=total, last="")

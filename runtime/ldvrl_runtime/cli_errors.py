@@ -23,7 +23,10 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import typer
+from typer import _click
 from typer.core import TyperCommand, TyperGroup
+
+from ldvrl_runtime.errors import CommandFailure, UsageError
 
 if TYPE_CHECKING:
     from typer._click.exceptions import UsageError as ClickUsageError
@@ -33,14 +36,6 @@ __all__ = ["CommandFailure", "OneLineErrorsCommand", "OneLineErrorsGroup", "Usag
 USAGE_EXIT = 2
 FAILURE_EXIT = 1
 INTERRUPT_EXIT = 130
-
-
-class UsageError(ValueError):
-    """The user asked for something invalid (exit code 2)."""
-
-
-class CommandFailure(RuntimeError):
-    """The command was valid but could not do its work (exit code 1)."""
 
 
 def exit_code_for(exc: BaseException) -> int | None:
@@ -80,8 +75,6 @@ class _OneLineErrors:
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True, windows_expand_args: bool = True,
              **extra: Any) -> Any:
-        from typer import _click
-
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,  # type: ignore[misc]
                               standalone_mode=False, windows_expand_args=windows_expand_args, **extra)

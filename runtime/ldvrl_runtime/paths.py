@@ -17,12 +17,17 @@ this order:
 else ``~/.cache/ldvrl-bench``. Seeded YOLO weights and their ONNX exports live in ``cache_dir() / "yolo"``.
 
 Every function reads the environment when called (not at import), so tests and users can redirect them.
+
+**Paths in shipped metadata** (:func:`portable_path`): a sidecar or card that ships in ``weights/`` or
+``datasets/`` never records where a file was on the machine that wrote it, only a path that means the same
+on every machine: relative to the checkout, relative to the cache (``$LDVRL_CACHE_DIR/...``), or a bare name.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -106,6 +111,15 @@ def shipped_file(name: str, folder: str = "weights") -> Path:
     return p
 
 
+def shipped_or_given(path: Path, folder: str) -> Path:
+    """``path``, or the shipped file of that name when ``path`` does not exist (an installed package run from
+    anywhere: ``--model weights/dqn.onnx`` finds ``<prefix>/share/ldvrl-bench/weights/dqn.onnx``)."""
+    if path.exists():
+        return path
+    shipped = shipped_dir(folder) / path.name
+    return shipped if shipped.is_file() else path
+
+
 def cache_dir() -> Path:
     """THE cache directory for generated artefacts (not created here).
 
@@ -122,3 +136,48 @@ def cache_dir() -> Path:
 def yolo_cache_dir() -> Path:
     """Where seeded (untrained) YOLO weights and their ONNX exports are generated."""
     return cache_dir() / "yolo"
+
+
+#: How :func:`portable_path` names the cache directory (the variable that relocates it).
+CACHE_VARIABLE = "$" + ENV_CACHE_DIR
+_WINDOWS_ABSOLUTE = re.compile(r"^[A-Za-z]:[\\/]")
+
+
+def portable_path(path: str | os.PathLike[str]) -> str:
+    """``path`` as shipped metadata records it: a string that names no folder of the machine that wrote it.
+
+    * inside the checkout (:func:`checkout_root`): relative to it, e.g. ``weights/dqn.onnx``;
+    * inside the cache (:func:`cache_dir`): ``$LDVRL_CACHE_DIR/datasets/detect-v1``;
+    * anywhere else: the bare name, e.g. ``yolo-rgb-v1`` for ``/work/runs/yolo-rgb-v1``.
+
+    A relative ``path`` is taken relative to the current directory (what the command was given); when the
+    checkout lies inside the cache or the cache inside the checkout, the deeper of the two names it. Already
+    portable cache names (``$LDVRL_CACHE_DIR/...``) are returned as they are, so applying it twice changes
+    nothing. Separators are always ``/``. Windows absolute paths (``C:\\runs\\x``) become their bare name.
+    """
+    text = os.fspath(path)
+    if text == CACHE_VARIABLE or text.startswith(CACHE_VARIABLE + "/"):
+        return text
+    if _WINDOWS_ABSOLUTE.match(text):
+        return re.split(r"[\\/]", text.rstrip("\\/"))[-1]
+    target = Path(os.path.abspath(Path(text).expanduser()))
+    root = checkout_root()
+    bases = [(cache_dir(), CACHE_VARIABLE)] + ([(root, "")] if root is not None else [])
+    named: list[tuple[int, str]] = []  # (depth of the base, name): the deepest base that holds the path wins
+    for base, label in bases:
+        rel = _relative(target, base)
+        if rel is not None:
+            named.append((len(Path(os.path.abspath(base)).parts), "/".join(x for x in (label, rel) if x) or "."))
+    return max(named)[1] if named else target.name
+
+
+def _relative(target: Path, base: Path) -> str | None:
+    """``target`` relative to ``base`` (``""`` for ``base`` itself), as written or with links resolved; None when
+    it lies outside."""
+    for t, b in ((target, Path(os.path.abspath(base))), (target.resolve(), base.resolve())):
+        try:
+            rel = t.relative_to(b).as_posix()
+        except ValueError:
+            continue
+        return "" if rel == "." else rel
+    return None

@@ -48,7 +48,7 @@ import numpy as np
 from ldvrl_runtime.actions import Action, ActionSpeeds, VelocityCommand
 from ldvrl_runtime.detectors.base import Detector, detection_to_box
 from ldvrl_runtime.frames import NO_BOX, OBS_FRAMES_KEY, FrameBuffer, FrameSpec, obs_to_arrays
-from ldvrl_runtime.io.base import Frame
+from ldvrl_runtime.io.base import ClosedLoopSource, EpisodeEnd, EpisodeStart, Frame
 from ldvrl_runtime.policy import Policy
 from ldvrl_runtime.timing import StageTimer
 
@@ -317,8 +317,6 @@ def serve(source: Any, tracker: Tracker, sink: Any, *, detector_for: Any = None,
         One record per finished episode: episode, env_seed, outcome, success, length (the source's
         count), decisions, hovers (failsafe decisions), compared and agreed (replays).
     """
-    from ldvrl_runtime.io.base import ClosedLoopSource, EpisodeEnd, EpisodeStart
-
     actuate = source.actuate if isinstance(source, ClosedLoopSource) else None
     records: list[dict[str, Any]] = []
     cur: dict[str, Any] | None = None

@@ -26,6 +26,11 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds
+from ldvrl_runtime.configs import config_from_dict
+from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
+from ldvrl_runtime.frames import FrameSpec
+
 #: The value of ``ldvrl.format`` in an exported DQN.
 MODEL_FORMAT = "ldvrl-bench dqn onnx v1"
 
@@ -85,8 +90,7 @@ class OnnxPolicy:
 
     def __init__(self, path: str | os.PathLike[str], *, intra_op_threads: int = 1,
                  allow_spinning: bool = False) -> None:
-        from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
-        from ldvrl_runtime.ort_session import open_session, session_options
+        from ldvrl_runtime.ort_session import open_session, session_options  # lazy: it imports onnxruntime
 
         p = Path(path)
         hint = EXPORT_HINT.format(path=p)
@@ -107,10 +111,6 @@ class OnnxPolicy:
 
     # -- loading --------------------------------------------------------------------------------------
     def _read_metadata(self) -> None:
-        from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds
-        from ldvrl_runtime.configs import config_from_dict
-        from ldvrl_runtime.frames import FrameSpec
-
         p, meta = self.path, self.metadata
         missing = [k for k in METADATA_KEYS if k not in meta]
         if missing:

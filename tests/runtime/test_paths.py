@@ -61,3 +61,54 @@ def test_pointer_files_are_refused_with_the_fetch_and_regenerate_commands(tmp_pa
     check_not_pointer(tmp_path / "missing", "anything", cmd)  # missing: the caller's FileNotFoundError
     with pytest.raises(ValueError, match="no regenerate command for 'video'"):
         regenerate_command("video")
+
+
+def test_portable_path_names_no_folder_of_this_machine(monkeypatch, tmp_path):
+    """Inside the checkout: relative to it; inside the cache: ``$LDVRL_CACHE_DIR/...``; else the bare name."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(cache))
+    pp = paths.portable_path
+    assert pp(ROOT / "weights" / "yolo11n-target-rgb.onnx") == "weights/yolo11n-target-rgb.onnx"
+    assert pp(str(ROOT / "runs" / "dqn-s0" / "model.pt")) == "runs/dqn-s0/model.pt"
+    assert pp(ROOT) == "."
+    assert pp(cache / "datasets" / "detect-v1") == "$LDVRL_CACHE_DIR/datasets/detect-v1"
+    assert pp(cache) == "$LDVRL_CACHE_DIR"
+    # inside neither: the bare name
+    assert pp(tmp_path / "elsewhere" / "runs" / "yolo-rgb-v1") == "yolo-rgb-v1"
+    assert pp("/nowhere/at/all/u1-yolo11n-rgb/") == "u1-yolo11n-rgb"
+    assert pp("C:\\Users\\me\\runs\\yolo-depth-v1") == "yolo-depth-v1"
+    # already portable: unchanged (applying it twice changes nothing)
+    assert pp("$LDVRL_CACHE_DIR/datasets/detect-v1") == "$LDVRL_CACHE_DIR/datasets/detect-v1"
+    # a relative path is the current directory's
+    monkeypatch.chdir(ROOT)
+    assert pp("weights/dqn.onnx") == "weights/dqn.onnx"
+    assert pp(Path("runs") / ".." / "weights" / "dqn.onnx") == "weights/dqn.onnx"
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    assert pp("runs/yolo-rgb-v1") == "yolo-rgb-v1"
+
+
+def test_portable_path_prefers_the_deeper_of_checkout_and_cache(monkeypatch):
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(ROOT / ".cache-of-a-test"))  # a cache inside the checkout
+    assert paths.portable_path(ROOT / ".cache-of-a-test" / "yolo" / "a.onnx") == "$LDVRL_CACHE_DIR/yolo/a.onnx"
+    assert paths.portable_path(ROOT / "weights" / "a.onnx") == "weights/a.onnx"
+
+
+def test_portable_path_follows_links(monkeypatch, tmp_path):
+    """A path through a link into the cache is named by where it leads."""
+    cache = tmp_path / "cache"
+    (cache / "datasets").mkdir(parents=True)
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(cache))
+    (tmp_path / "link").symlink_to(cache / "datasets")
+    assert paths.portable_path(tmp_path / "link" / "detect-v1") == "$LDVRL_CACHE_DIR/datasets/detect-v1"
+
+
+def test_shipped_or_given(monkeypatch, tmp_path):
+    monkeypatch.setenv("LDVRL_WEIGHTS_DIR", str(tmp_path / "w"))
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "dqn.onnx").write_bytes(b"x")
+    assert paths.shipped_or_given(Path("nowhere/dqn.onnx"), "weights") == tmp_path / "w" / "dqn.onnx"
+    assert paths.shipped_or_given(Path("nowhere/other.onnx"), "weights") == Path("nowhere/other.onnx")
+    here = tmp_path / "dqn.onnx"
+    here.write_bytes(b"y")
+    assert paths.shipped_or_given(here, "weights") == here

@@ -1,8 +1,9 @@
 """Interchangeable target detectors behind one interface (`Detector`), built by name from one registry.
 
-``SegMaskDetector`` (numpy + OpenCV) and the registry (``build_detector("seg" | "yolov4-tiny" | "yolov4",
-DetectorOptions(...))``) are imported eagerly. The YOLO detectors are imported on first use, so that
-code that only needs the segmentation detector (the simulator) does not pay for importing ONNX Runtime.
+``SegMaskDetector`` and ``DarknetYoloDetector`` (numpy + OpenCV) and the registry (``build_detector("seg" |
+"yolov4-tiny" | "yolov4", DetectorOptions(...))``) are imported eagerly. ``OnnxYoloDetector`` is imported on
+first use, so that code that only needs the segmentation detector (the simulator) does not pay for importing
+ONNX Runtime.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from ldvrl_runtime.detectors.base import Detection, Detector, InputKind, detection_to_box
+from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
 from ldvrl_runtime.detectors.registry import (
     DetectorEntry,
     DetectorOptions,
@@ -21,20 +23,16 @@ from ldvrl_runtime.detectors.registry import (
 from ldvrl_runtime.detectors.segmask import SegMaskDetector
 
 if TYPE_CHECKING:
-    from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
     from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 
 __all__ = ["DarknetYoloDetector", "Detection", "Detector", "DetectorEntry", "DetectorOptions", "InputKind",
            "OnnxYoloDetector", "SegMaskDetector", "build_detector", "detection_to_box", "detector_names",
            "get_detector", "register"]
 
-_LAZY = {"DarknetYoloDetector": "ldvrl_runtime.detectors.darknet_yolo",
-         "OnnxYoloDetector": "ldvrl_runtime.detectors.onnx_yolo"}
-
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
+    if name == "OnnxYoloDetector":
+        from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector  # lazy: it imports onnxruntime
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        return OnnxYoloDetector
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from ldvrl_runtime.detectors.archs import ULTRALYTICS_ARCHS
 from ldvrl_runtime.detectors.base import Detection
 from ldvrl_runtime.detectors.onnx_yolo import has_fixed_size, input_size, open_detector_session
-from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
 from ldvrl_runtime.detectors.yolo import YoloDetector, nms
 from ldvrl_runtime.detectors.yolo_layout import YoloLayout
 from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M

@@ -40,10 +40,18 @@ from pathlib import Path
 from typing import Any
 
 from ldvrl_runtime import paths
+from ldvrl_runtime.detectors.archs import ULTRALYTICS_ARCHS, YOLO_ARCHS
 from ldvrl_runtime.detectors.base import Detector, InputKind
-from ldvrl_runtime.detectors.model_files import DIR_MANIFEST_NAME, SIDECAR_SUFFIX, read_sidecar, regenerate_command
+from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
+from ldvrl_runtime.detectors.model_files import (
+    DIR_MANIFEST_NAME,
+    SIDECAR_SUFFIX,
+    read_sidecar,
+    regenerate_command,
+    sha256_file,
+)
 from ldvrl_runtime.detectors.segmask import SegMaskDetector
-from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, INPUT_KINDS
+from ldvrl_runtime.frames import DEFAULT_MAX_DEPTH_M, INPUT_KINDS, FrameSpec
 
 #: YOLO backends: ONNX Runtime on the exported graph (the faster one here), OpenCV DNN on the darknet files.
 YOLO_BACKENDS = ("ort", "opencv")
@@ -210,6 +218,35 @@ def build_detector(name: str, options: DetectorOptions | None = None) -> Detecto
     return entry.build(opts)
 
 
+def detector_maker(name: str, spec: FrameSpec, threads: int, input_kind: str | None = None,
+                   seed: int | None = None) -> tuple[Callable[[Any], Detector], Detector | None]:
+    """(``EpisodeStart -> Detector``, the detector when it does not depend on the episode) for a policy's frames.
+
+    What ``ldvrl-run`` and ``ldvrl-bench dataset bag`` hand to ``pipeline.serve`` (``detector_for``). A YOLO
+    reads ``input_kind`` frames (default: ``spec.input_kind``, the policy's); the Tracker feeds it that channel
+    of each frame, so an RGB YOLO under a depth policy sees RGB. ``seed``: the seeded untrained weights even
+    when a trained model is shipped (else the registry prefers the trained one). The ``seg`` detector is built
+    per episode, from the episode's target id.
+
+    Raises:
+        ValueError: unknown name or input kind, or (per episode) a source that gives no target id to ``seg``.
+        FileNotFoundError: a YOLO's model file is missing.
+    """
+    entry = get_detector(name)
+    base = DetectorOptions(input_kind=input_kind or spec.input_kind, threads=threads, seed=seed,
+                           max_depth_m=spec.max_depth_m)
+    if entry.frame_kind(base) != "segmentation":
+        fixed = build_detector(name, base)
+        return (lambda ev: fixed), fixed
+
+    def for_episode(ev: Any) -> Detector:
+        if ev.target_id is None:
+            raise ValueError(f"detector {name!r} needs the target's segmentation id, which this source does not give")
+        return build_detector(name, DetectorOptions(target_id=int(ev.target_id), threads=threads))
+
+    return for_episode, None
+
+
 # ---------------------------------------------------------------------- the built-in detectors
 def _build_seg(options: DetectorOptions) -> Detector:
     if options.target_id is None:
@@ -217,11 +254,6 @@ def _build_seg(options: DetectorOptions) -> Detector:
     return SegMaskDetector(target_id=int(options.target_id))
 
 
-#: The YOLO architectures the registry builds (a trained file's name starts with one of them).
-YOLO_ARCHS = ("yolov4-tiny", "yolov4")
-#: The Ultralytics architectures (anchor-free, ``onnx_ultralytics.OnnxUltralyticsDetector``): trained files only,
-#: from ``ldvrl-bench train-detector --arch yolo11n|yolov8n`` (no seeded variant: timing uses the trained file).
-ULTRALYTICS_ARCHS = ("yolo11n", "yolov8n")
 #: Where a YOLO detector's files come from (module docstring).
 MODEL_SOURCES = ("given", "trained", "seeded")
 _MODEL_SUFFIXES = {".onnx": "ort", ".weights": "opencv"}
@@ -410,8 +442,6 @@ def _check_regenerated(weights: Path, onnx: Path) -> None:
         FileNotFoundError: not regenerated yet (the message names the command).
         ValueError: made from another version of the ONNX file (the same command refreshes it).
     """
-    from ldvrl_runtime.detectors.model_files import sha256_file
-
     make = f"ldvrl-bench darknet-detector --onnx {onnx}"
     if not weights.is_file():
         raise FileNotFoundError(f"the trained model {onnx.name} runs on OpenCV from darknet weights regenerated "
@@ -428,8 +458,6 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
         ensure = (f"ldvrl-bench weights ensure --arch {arch} --classes {options.classes} --input "
                   f"{options.input_kind} --seed {seed}")
         if files.backend == "opencv":
-            from ldvrl_runtime.detectors.darknet_yolo import DarknetYoloDetector
-
             assert files.weights is not None and files.cfg is not None
             if files.from_onnx is not None:
                 _check_regenerated(files.weights, files.from_onnx)
@@ -442,7 +470,7 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
                                                 winograd=options.winograd, conf_threshold=options.conf_threshold,
                                                 max_depth_m=options.max_depth_m)
         else:
-            from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
+            from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector  # lazy: imports onnxruntime
 
             assert files.onnx is not None
             if files.source == "seeded" and not files.onnx.is_file():
@@ -462,7 +490,7 @@ def _yolo_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
 
 def _ultralytics_builder(arch: str) -> Callable[[DetectorOptions], Detector]:
     def build(options: DetectorOptions) -> Detector:
-        from ldvrl_runtime.detectors.onnx_ultralytics import OnnxUltralyticsDetector
+        from ldvrl_runtime.detectors.onnx_ultralytics import OnnxUltralyticsDetector  # lazy: imports onnxruntime
 
         path: Path | None = Path(options.onnx) if options.onnx is not None else None
         if path is None:

@@ -43,7 +43,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds, VelocityCommand
-from ldvrl_runtime.cli_errors import CommandFailure
+from ldvrl_runtime.errors import CommandFailure
 from ldvrl_runtime.io import mavlink_wire as wire
 from ldvrl_runtime.io.base import HOVER_COMMAND, Sink
 

@@ -42,10 +42,8 @@ next kept frame when that slot's frame is missing, never twice for one period.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import cv2
@@ -376,54 +374,3 @@ def check_channels(source_name: str, channels: tuple[str, ...], policy_kind: str
                              f"have ({have}): only the simulator (and its bags from `ldvrl-bench dataset bag`) "
                              f"give one; use --detector yolov4-tiny")
         raise ValueError(f"detector {detector_name!r} reads {detector_kind} frames; {source_name} has {have}")
-
-
-def open_sensor_source(source: str, spec: FrameSpec, *, policy_kind: str, detector_name: str, detector_kind: str,
-                       topics: dict[str, str | None] | None = None, episodes: int | None = None) -> Any | None:
-    """THE dispatch of ``ldvrl-run --source`` over real sensors, by what ``source`` is.
-
-    ``camera:N`` (OpenCV device N); a ``.mcap`` / ``.db3`` file or a folder with ``metadata.yaml`` (ROS 2 bag);
-    a video file (``io.video.VIDEO_SUFFIXES``); any other folder (images). The source is checked against the
-    images the model and the detector read (:func:`check_channels`) before a frame is read.
-
-    Args:
-        topics: bag topics the user named, by kind ("depth", "rgb"); refused for sources that are not bags.
-        episodes: at most this many episodes (bags).
-
-    Returns:
-        The source, or None when ``source`` is none of these (a ``.npz`` recording or a registered name).
-
-    Raises:
-        ValueError: a path that does not exist, or any of the sources' own refusals.
-    """
-    from ldvrl_runtime.io import rosbag, video
-
-    named = {k: v for k, v in (topics or {}).items() if v}
-    p = Path(source)
-    src: Any
-    if source.startswith("camera:"):
-        check_channels(source, ("rgb",), policy_kind, detector_name, detector_kind)
-        src = video.open_camera(source, spec)
-    elif rosbag.is_bag(p):
-        src = rosbag.BagSource(p, spec, topics=named, episodes=episodes)
-    elif p.suffix.lower() in video.VIDEO_SUFFIXES:
-        src = video.VideoFileSource(p, spec)
-    elif p.is_dir():
-        src = video.ImageFolderSource(p, spec)
-    elif p.suffix.lower() in video.IMAGE_SUFFIXES:
-        raise ValueError(f"{p} is one image; give the folder that holds the image stream")
-    elif not p.exists() and (p.suffix or "/" in source or os.sep in source):
-        if p.suffix.lower() == ".npz":
-            return None
-        raise ValueError(f"source not found: {p} (--source takes a recording .npz, a ROS 2 bag or .mcap/.db3, "
-                         f"a video, an image folder, camera:N, or an installed source name)")
-    else:
-        return None
-    if named and not isinstance(src, rosbag.BagSource):
-        flags = ", ".join(f"{rosbag.TOPIC_OPTIONS[k]} {v}" for k, v in named.items())
-        raise ValueError(f"{flags}: topics belong to ROS 2 bags; {source} is not one")
-    if not source.startswith("camera:"):
-        check_channels(str(p), tuple(src.channels), policy_kind, detector_name, detector_kind)
-    if isinstance(src, rosbag.BagSource):
-        src.select((policy_kind, detector_kind))
-    return src

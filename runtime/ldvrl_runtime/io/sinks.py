@@ -15,6 +15,7 @@ from typing import IO, Any
 
 from ldvrl_runtime.actions import ACTION_NAMES, VelocityCommand
 from ldvrl_runtime.io.base import Sink
+from ldvrl_runtime.io.mavlink import MavlinkSink
 
 
 def _record(command: VelocityCommand, timestamp_s: float, kind: str, action: int | None) -> dict[str, Any]:
@@ -128,8 +129,6 @@ def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: I
             raise ValueError("the mavlink sink needs its options and the policy's speeds")
         if out is not None:
             raise ValueError("--sink-out is only for the jsonl sink, not 'mavlink'")
-        from ldvrl_runtime.io.mavlink import MavlinkSink
-
         return MavlinkSink(mavlink, speeds)
     if name == "jsonl":
         if out is None:

@@ -19,6 +19,7 @@ from policy_models import write_policy  # noqa: E402
 from ldvrl_runtime.cli import app  # noqa: E402
 from ldvrl_runtime.frames import FrameSpec  # noqa: E402
 from ldvrl_runtime.io.base import EpisodeEnd, EpisodeStart, Frame  # noqa: E402
+from ldvrl_runtime.io.dispatch import open_sensor_source  # noqa: E402
 from ldvrl_runtime.io.sensor import (  # noqa: E402
     CameraAdapter,
     CameraSource,
@@ -31,7 +32,6 @@ from ldvrl_runtime.io.sensor import (  # noqa: E402
     depth_holes,
     fit_to_spec,
     image_from_buffer,
-    open_sensor_source,
 )
 from ldvrl_runtime.io.video import ImageFolderSource, VideoFileSource, parse_camera  # noqa: E402
 
