@@ -40,6 +40,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -243,6 +244,20 @@ def read_results_csv(path: Path) -> list[dict[str, float]]:
                 for row in csv.DictReader(f)]
 
 
+#: An absolute POSIX path in a metadata text (Ultralytics' ``description``: "... trained on /abs/run/dataset.yaml").
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.~$/-])/[^\s'\",]+")
+
+
+def portable_metadata(proto: Any) -> Any:
+    """Rewrite the absolute paths in an ONNX model's ``description`` metadata (Ultralytics' exporter writes the
+    run's dataset.yaml there) as ``paths.portable_path`` names them: a shipped file names no folder of the
+    machine that made it. Returns ``proto`` (changed in place)."""
+    for entry in proto.metadata_props:
+        if entry.key == "description":
+            entry.value = _ABSOLUTE_PATH.sub(lambda m: paths.portable_path(m.group(0)), entry.value)
+    return proto
+
+
 def export_onnx(ultra: Any, weights: Path, out: Path, cfg: UltralyticsTrainConfig, dataset_sha: str) -> Path:
     """Export ``weights`` (Ultralytics' ``best.pt``) to ``out``: dynamic batch and size, opset Ultralytics' best,
     not simplified; our metadata added (``ldvrl.arch``, ``ldvrl.trained``, the dataset manifest's sha256)."""
@@ -251,7 +266,7 @@ def export_onnx(ultra: Any, weights: Path, out: Path, cfg: UltralyticsTrainConfi
     model = ultra.YOLO(str(weights))
     made = Path(model.export(format="onnx", imgsz=cfg.imgsz, dynamic=True, simplify=False, device="cpu",
                              half=False, verbose=False))
-    proto = onnx.load(str(made))
+    proto = portable_metadata(onnx.load(str(made)))
     for key, value in ((META_ARCH, cfg.arch), (META_TRAINED, "true"), (META_DATASET_SHA, dataset_sha)):
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
