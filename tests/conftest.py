@@ -14,6 +14,13 @@ import pytest
 
 os.environ["LDVRL_CACHE_DIR"] = tempfile.mkdtemp(prefix="ldvrl-test-cache-")
 
+try:  # one torch thread for the learning tests: on a shared 2-core machine a second thread waiting on a busy
+    import torch  # core makes every update several times slower (docs/agents.md, speed section)
+
+    torch.set_num_threads(1)
+except ImportError:  # the runtime-only install
+    pass
+
 
 @pytest.fixture(scope="session")
 def shipped_sample():  # -> ldvrl_bench.bench.frames_sample.FrameSample

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ldvrl_bench.agents.evaluation import apply_env_overrides, baseline_source, model_source
-from ldvrl_bench.agents.suite import REFERENCE_ENV, suite_env_seeds
+from ldvrl_bench.evaluation.evaluate import baseline_source, model_source
+from ldvrl_bench.evaluation.suite import REFERENCE_ENV, suite_env_seeds
+from ldvrl_bench.runs.config import apply_env_overrides
 from ldvrl_runtime.actions import ACTION_NAMES
 
 

@@ -80,7 +80,7 @@ MODULES: tuple[Module, ...] = (
     Module("ddpg", "ldvrl_bench/agents/ddpg.py"),
     Module("yolo", "runtime/ldvrl_runtime/detectors/yolo.py"),
     Module("yolo_layout", "runtime/ldvrl_runtime/detectors/yolo_layout.py"),
-    Module("checkpoint", "ldvrl_bench/agents/checkpoint.py"),
+    Module("checkpoint", "ldvrl_bench/training/checkpoint.py"),
 )
 
 #: Reviewed survivors: (module, removed line) or (module, removed line, added line) -> (verdict, why). Lines

@@ -1,6 +1,7 @@
-"""Re-plant the eleven bugs of issue 9, one at a time, in a throwaway copy of the tree, and see which tests catch them.
+"""Re-plant the eleven bugs of the planted-bug audit, one at a time, in a throwaway copy of the tree, and see
+which tests catch them.
 
-Why this exists: issue 9 found that the suite caught 6 of 17 small, realistic bugs. The eleven that
+Why this exists: an audit found that the suite caught 6 of 17 small, realistic bugs. The eleven that
 survived are written down here as exact edits (file, old text, new text) against today's code, each with
 the fast test selection that should catch it. The runner never touches the working tree:
 
@@ -44,11 +45,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 @dataclass(frozen=True)
 class PlantedBug:
-    """One bug of issue 9 as an edit of today's code.
+    """One bug of the audit as an edit of today's code.
 
     Attributes:
         name: short id (``--only NAME``).
-        issue_text: the bug as issue 9 words it.
+        issue_text: the bug as the audit words it.
         path: the file, relative to the repository root.
         old: text that must occur exactly once in ``path``.
         new: what replaces it.
@@ -127,10 +128,10 @@ BUGS: tuple[PlantedBug, ...] = (
         ("tests/runtime/test_stats*.py",)),
     PlantedBug(
         "checkpoint_size_unchecked", "the checkpoint size check removed",
-        "ldvrl_bench/agents/checkpoint.py",
+        "ldvrl_bench/training/checkpoint.py",
         "        if p.stat().st_size != size:\n            raise ValueError(f\"checkpoint file is truncated: ",
         "        if False:\n            raise ValueError(f\"checkpoint file is truncated: ",
-        ("tests/agents/test_checkpoint*.py",)),
+        ("tests/training/test_checkpoint*.py",)),
 )
 
 
@@ -316,7 +317,7 @@ def plant_and_run(root: Path, copy: Path, bugs: list[PlantedBug], timeout_s: flo
 # --------------------------------------------------------------------------- output
 def table(outcomes: list[Outcome]) -> str:
     by_name = {b.name: b for b in BUGS}
-    lines = ["| bug | issue 9 | result | caught by | s |", "|---|---|---|---|---|"]
+    lines = ["| bug | as the audit words it | result | caught by | s |", "|---|---|---|---|---|"]
     for o in outcomes:
         tests = ", ".join(f"`{t}`" for t in o.failing_tests[:3])
         if len(o.failing_tests) > 3:

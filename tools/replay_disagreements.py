@@ -2,15 +2,13 @@
 
     python tools/replay_disagreements.py MODEL.pt RECORDING.npz
 
-Feeds every decision of an episode recording (``ldvrl-bench dataset episodes``) to MODEL, from the recording's
-uint8 depth codes exactly as ``ldvrl-run --source RECORDING`` does, and prints each decision where the model's
-action differs from the recorded one (taken on float depth when it was recorded). For a Q-ensemble it prints each
-voter's first two actions and their Q margin, and for a mirrored ensemble the mirror twins too: a voter whose
-margin is a near-tie is one the codes' 0.04 m depth error can flip, and under the vote rules one voter's flip can
-move the ensemble's action however large its output margin (docs/runtime.md, phase 9 of
-docs/generalisation.md). Prints a JSON object: the decision count, and per disagreement the recorded and replayed
-actions and the voters.
-"""
+Feeds every decision of an episode recording (``ldvrl-bench dataset episodes``) to MODEL, from the recording's uint8
+depth codes exactly as ``ldvrl-run --source RECORDING`` does, and prints each decision where the model's action
+differs from the recorded one (taken on float depth when it was recorded). For a Q-ensemble it prints each voter's
+first two actions and their Q margin, and for a mirrored ensemble the mirror twins too: a voter whose margin is a
+near-tie is one the codes' 0.04 m depth error can flip, and under the vote rules one voter's flip can move the
+ensemble's action however large its output margin (docs/runtime.md). Prints a JSON object: the decision count, and per
+disagreement the recorded and replayed actions and the voters."""
 
 from __future__ import annotations
 
@@ -23,8 +21,8 @@ import numpy as np
 import torch
 
 from ldvrl_bench.agents.dqn import DQNAgent
-from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.networks import QEnsemble
+from ldvrl_bench.runs.model_files import load_model
 from ldvrl_runtime.actions import ACTION_NAMES
 from ldvrl_runtime.frames import codes_to_input, normalize_bbox
 from ldvrl_runtime.io.recording import read_recording

@@ -14,6 +14,7 @@ from torch import nn
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.replay import Batch
 from ldvrl_runtime.configs import config_from_dict, config_to_dict
+from ldvrl_runtime.provenance import native_bf16
 
 PRECISIONS = ("fp32", "bf16")
 ConfigT = TypeVar("ConfigT", bound="OffPolicyConfig")
@@ -96,8 +97,6 @@ def slow_precision_warning(precision: str, flags: frozenset[str] | None = None) 
     others the same setting is ~8x slower than fp32 (7.7x on an AVX2 AMD EPYC), and a user would only see it
     in the progress bar's ETA.
     """
-    from ldvrl_runtime.provenance import native_bf16
-
     if precision != "bf16" or native_bf16(flags):
         return None
     return ("warning: precision bf16 on a CPU without hardware bfloat16 (no AVX512-BF16 or AMX flag): each "

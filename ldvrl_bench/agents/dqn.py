@@ -1,6 +1,6 @@
 """DQN (paper 4.2, Algorithm 1), with Double DQN, Huber loss and gradient clipping as options.
 
-Algorithm 1, as run by :func:`ldvrl_bench.agents.training.train`:
+Algorithm 1, as run by :func:`ldvrl_bench.training.loop.train`:
 
 1. Q with random weights, target Q' = Q, replay D = [].
 2. ``learning_starts`` steps of uniformly random actions fill D (not counted as training episodes).
@@ -12,7 +12,7 @@ Algorithm 1, as run by :func:`ldvrl_bench.agents.training.train`:
 
 Options that depart from the paper (all off in the paper preset): Double DQN targets
 (y = r + gamma * Q'(s', argmax_a Q(s', a))), Huber loss, gradient-norm clipping, bf16 autocast.
-Off in both presets (issue 10's candidates, kept only if the ablation shows they help): n-step returns
+Off in both presets (candidates, kept only if the ablation shows they help): n-step returns
 (y = r_t + ... + gamma^(k-1) r_{t+k-1} + gamma^k (1 - done) Q'(s_{t+k}, a*), k <= n; the replay sums them,
 :mod:`ldvrl_bench.agents.replay`) and a dueling Q head (:class:`ldvrl_bench.agents.networks.QNetwork`).
 With both off, training is bit-identical to the code before they existed (``tests/agents/test_dqn_options.py``).

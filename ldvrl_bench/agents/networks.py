@@ -279,7 +279,7 @@ ENSEMBLE_RULES = ("mean", "vote", "cautious")
 class QEnsemble(nn.Module):
     """Separately trained Q-networks of one setting acting as one policy (a DQN's ``ensemble_members``).
 
-    Why: independently trained seeds fail on different episodes (docs/generalisation.md, phases 5-7), and
+    Why: independently trained seeds fail on different episodes (docs/experiments/generalisation.md), and
     together they are a policy that needs neither a choice among seeds nor shared weights (unlike a weight
     average of two runs, which is no policy). ``rule``:
 
@@ -287,18 +287,18 @@ class QEnsemble(nn.Module):
     * "vote": the action most members rank first, ties broken by the mean Q. The output is a score, not a
       Q-value: the number of first-rank votes plus the mean Q rescaled to [0, 0.5] across the actions, so
       its argmax is the vote's action. Why: where one member values waiting (Hover) and the others value
-      pursuit by a wider margin, the mean pursues; a vote counts each member once (phase 7).
+      pursuit by a wider margin, the mean pursues; a vote counts each member once.
     * "cautious": the vote, except Hover wherever any member ranks it first (Hover's score is then raised
       above every vote count). Why: behind a slow target each member waits in its own states, and a vote
-      still outvotes the one that waits, so the ensemble closes in and loses the target (phase 8).
+      still outvotes the one that waits, so the ensemble closes in and loses the target.
 
     ``mirror``: each member votes twice, on the observation and on its left-right mirror image (frames flipped,
     box mirrored, its Q-values read back through :data:`ldvrl_runtime.actions.MIRRORED_ACTION`), so every rule
     counts 2N voters and the policy is exactly mirror-symmetric. Why: a weakness on one turning direction
-    that two of three members share outvotes the third (phase 8's mirrored-path collisions); each member's
+    that two of three members share outvotes the third (collisions on the mirrored path); each member's
     mirror twin flies that direction as the member flies the other. Under "mean" it is the mean of the members'
     ``QNetwork(mirror_symmetric=True)`` Q-values; under the vote rules it averages nothing away: a twin that
-    ranks Hover first counts as one whole voter (phase 9).
+    ranks Hover first counts as one whole voter.
 
     The forward cost is the members' sum (twice that with ``mirror``); the ONNX export is one graph, so the
     runtime serves any rule as any Q-network (it acts on the argmax). Members are ``members.0``, ``members.1``,

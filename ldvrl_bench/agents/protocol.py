@@ -16,8 +16,8 @@ from ldvrl_runtime.frames import FrameSpec
 
 if TYPE_CHECKING:
     from ldvrl_bench.agents.common import OffPolicyConfig
-    from ldvrl_bench.agents.episodes import ObservationPolicy
     from ldvrl_bench.agents.torch_policy import TorchPolicy
+    from ldvrl_bench.sim.episodes import ObservationPolicy
 
 Observation = dict[str, np.ndarray]
 #: What the replay stores for an action: an id (DQN) or a float vector (DDPG's noisy scores).

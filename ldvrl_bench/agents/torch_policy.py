@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from ldvrl_bench.agents.common import to_tensor_frames
-from ldvrl_bench.agents.episodes import Observation, ObservationPolicy
+from ldvrl_bench.sim.episodes import Observation, ObservationPolicy
 from ldvrl_runtime.frames import FrameSpec
 
 

@@ -28,6 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_bench.agents.baselines import make_policy
+from ldvrl_bench.sim import EnvConfig, TrackingEnv
+from ldvrl_bench.sim.episodes import EpisodeStep, run_episode
 from ldvrl_runtime import paths
 from ldvrl_runtime.detectors.model_files import check_not_pointer, regenerate_command
 from ldvrl_runtime.fileio import atomic_open
@@ -192,9 +195,6 @@ def record_sample(out: str | os.PathLike[str], *, frames: int = DEFAULT_FRAMES, 
     if policy not in ("servo", "random"):
         raise ValueError(f"policy must be 'servo' or 'random', got {policy!r}")
     # The simulator is optional (the [sim] extra); import it only here.
-    from ldvrl_bench.agents.baselines import make_policy
-    from ldvrl_bench.agents.episodes import EpisodeStep, run_episode
-    from ldvrl_bench.sim import EnvConfig, TrackingEnv
 
     config = EnvConfig()
     env = TrackingEnv(obs_mode="full", config=config)

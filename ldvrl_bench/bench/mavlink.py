@@ -27,7 +27,16 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_bench.sim.mavlink_source import SimMavlinkSource
+from ldvrl_bench.sim.source import SimSource
+from ldvrl_runtime.detectors import SegMaskDetector
+from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
 from ldvrl_runtime.io import ActionLog
+from ldvrl_runtime.io.mavlink import MavlinkSink
+from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
+from ldvrl_runtime.pipeline import Tracker, serve
+from ldvrl_runtime.policy import OnnxPolicy
+from ldvrl_runtime.stats import bootstrap_ci
 from ldvrl_runtime.timing import TimingResult
 
 
@@ -41,8 +50,6 @@ def _latency(samples_ms: Sequence[float]) -> dict[str, Any] | None:
 
 def _loop_summary(records: list[dict[str, Any]], tracker_report: dict[str, Any],
                   latency_ms: Sequence[float]) -> dict[str, Any]:
-    from ldvrl_runtime.stats import bootstrap_ci
-
     succ = [float(bool(r["success"])) for r in records]
     total = tracker_report["stages"].get("total", {})
     return {"episodes": len(records), "success_rate": float(np.mean(succ)), "success_ci95": list(bootstrap_ci(succ)),
@@ -64,14 +71,6 @@ def run_mavlink_bench(model: str | Path, *, env_seeds: Sequence[int], rate_hz: f
         ValueError: a bad rate (2 < rate_hz <= 50) or model.
         CommandFailure: the MAVLink link did not come up (no heartbeat, OFFBOARD refused).
     """
-    from ldvrl_bench.sim.mavlink_source import SimMavlinkSource
-    from ldvrl_bench.sim.source import SimSource
-    from ldvrl_runtime.detectors import SegMaskDetector
-    from ldvrl_runtime.io.mavlink import MavlinkSink
-    from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
-    from ldvrl_runtime.pipeline import Tracker, serve
-    from ldvrl_runtime.policy import OnnxPolicy
-
     MavlinkOptions("udpout:127.0.0.1:14540", rate_hz=rate_hz)  # the rate's check, before any work
     say = progress or (lambda line: None)
     policy = OnnxPolicy(model, intra_op_threads=threads)
@@ -135,7 +134,7 @@ def markdown(record: dict[str, Any]) -> str:
     res, m = record["results"], record["machine"]
     rows = [("in-process (`actuate`)", res["in_process"]),
             (f"MAVLink (UDP, {res['rate_hz']:g} Hz set-points, {res.get('stepping', 'lockstep')})", res["mavlink"])]
-    lines = ["# Closed loop over MAVLink vs in-process (issue 13)", "",
+    lines = ["# Closed loop over MAVLink vs in-process", "",
              f"Machine: {m.get('cpu_model')}, {m.get('usable_cpus')} usable CPUs; model `{res['model']}`; "
              f"{len(res['env_seeds'])} episodes on env seeds {res['env_seeds'][0]}...{res['env_seeds'][-1]}.", ""]
     if record.get("config", {}).get("command"):
@@ -163,8 +162,6 @@ def markdown(record: dict[str, Any]) -> str:
 
 def write_outputs(out_dir: str | Path, record: dict[str, Any]) -> list[Path]:
     """``mavlink.json`` (the result record) and ``mavlink.md``, atomically."""
-    from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return [write_json_atomic(out / "mavlink.json", record), write_text_atomic(out / "mavlink.md", markdown(record))]

@@ -42,11 +42,21 @@ from typing import Any
 import numpy as np
 import torch
 
+from ldvrl_bench.agents.dqn import DQNConfig
 from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
+from ldvrl_bench.agents.torch_policy import TorchPolicy
 from ldvrl_bench.bench.floor import count_flops, decision_floor, machine_rates, weight_bytes
+from ldvrl_bench.bench.frames_sample import load_sample
+from ldvrl_bench.models.export import export_onnx_bytes, onnx_metadata
+from ldvrl_bench.yolo.files import ensure_model
 from ldvrl_runtime.actions import ActionSpeeds
-from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS, YOLO_BACKENDS, get_detector
+from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS, YOLO_BACKENDS, DetectorOptions, get_detector
+from ldvrl_runtime.detectors.registry import build_detector as build_registered
+from ldvrl_runtime.fileio import atomic_open, write_bytes_atomic, write_json_atomic, write_text_atomic
 from ldvrl_runtime.frames import FrameSpec
+from ldvrl_runtime.io.base import Frame
+from ldvrl_runtime.pipeline import Tracker
+from ldvrl_runtime.policy import OnnxPolicy
 from ldvrl_runtime.timing import StageTimer, TimingResult, time_callable
 
 #: The stages of one decision, in order: the tracker's (``ingest``: fault checks and ring buffer) and
@@ -157,8 +167,6 @@ class PipelineTiming:
 
 def network_config(encoder: str) -> NetworkConfig:
     """The shipped DQN's architecture (tuned preset) with ``encoder`` swapped in."""
-    from ldvrl_bench.agents.dqn import DQNConfig
-
     return replace(DQNConfig.tuned().network, encoder=encoder)
 
 
@@ -171,12 +179,7 @@ def untrained_network(pipeline: Pipeline, spec: FrameSpec, seed: int = 0) -> QNe
 def build_policy(row: PipelineRow, net: QNetwork, threads: int, workdir: Path) -> Any:
     """The row's policy behind the runtime's Policy interface: OnnxPolicy (exported) or TorchPolicy."""
     if row.backend == "torch":
-        from ldvrl_bench.agents.torch_policy import TorchPolicy
-
         return TorchPolicy(net, net.n_actions)
-    from ldvrl_bench.agents.export import export_onnx_bytes, onnx_metadata
-    from ldvrl_runtime.fileio import write_bytes_atomic
-    from ldvrl_runtime.policy import OnnxPolicy
 
     meta = onnx_metadata(net.spec, row.pipeline.encoder, net.n_actions, ActionSpeeds(), "dqn",
                          "untrained (pipeline benchmark)", "none")
@@ -189,16 +192,12 @@ def build_policy(row: PipelineRow, net: QNetwork, threads: int, workdir: Path) -
 def build_detector(row: PipelineRow, target_id: int, threads: int, seed: int = 0) -> Any:
     """The row's detector from the runtime's registry (YOLO on the row's backend, seeded weights generated
     into the cache by the toolkit when missing)."""
-    from ldvrl_runtime.detectors.registry import DetectorOptions
-    from ldvrl_runtime.detectors.registry import build_detector as build_registered
-
     p = row.pipeline
     get_detector(p.detector)  # an unknown name fails here, naming the registered ones
     if p.detector == "seg":
         return build_registered("seg", DetectorOptions(target_id=target_id))
     if p.detector in ULTRALYTICS_ARCHS:  # the shipped trained model (no seeded variant), RGB frames
         return build_registered(p.detector, DetectorOptions(input_kind="rgb", size=YOLO_SIZE, threads=threads))
-    from ldvrl_bench.yolo.files import ensure_model
 
     ensure_model(p.detector, 1, p.frames, seed=seed, onnx=row.detector_backend == "ort")
     return build_registered(p.detector, DetectorOptions(input_kind=p.frames, backend=row.detector_backend,
@@ -215,8 +214,6 @@ class TimedTracker:
 
     def __init__(self, detector: Any, policy: Any, spec: FrameSpec, speeds: ActionSpeeds,
                  frames: Sequence[tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]]) -> None:
-        from ldvrl_runtime.pipeline import Tracker
-
         self.tracker = Tracker(detector, policy, spec, speeds)
         self.period = self.tracker.frame_period_s
         self._next = itertools.cycle(frames).__next__
@@ -227,8 +224,6 @@ class TimedTracker:
         return self.tracker.timer
 
     def __call__(self) -> Any:
-        from ldvrl_runtime.io.base import Frame
-
         depth, rgb, seg = self._next()
         self._t += self.period
         return self.tracker.step(Frame(self._t, depth_m=depth, rgb=rgb, seg=seg, decide=True))
@@ -329,8 +324,6 @@ def run_pipeline_bench(rows: Sequence[PipelineRow] | None = None, *, threads: in
     Returns:
         ``{"pipelines": [row, ...], "floor": {...}, "ratios": {...}, "trained": False, "note": ...}``.
     """
-    from ldvrl_bench.bench.frames_sample import load_sample
-
     rows = pipeline_rows() if rows is None else list(rows)
     timing = timing or PipelineTiming()
     if timing.rounds < 1 or timing.warmup < 1 or timing.min_runs < 1:
@@ -476,8 +469,6 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
 
 def write_outputs(out_dir: str | os.PathLike[str], record: dict[str, Any]) -> list[Path]:
     """``pipeline.json`` (the record), ``pipeline.csv``, ``pipeline.md`` and ``pipeline.png``, atomically."""
-    from ldvrl_runtime.fileio import atomic_open, write_json_atomic, write_text_atomic
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     res = record["results"]
@@ -518,7 +509,6 @@ def write_chart(path: Path, results: list[dict[str, Any]]) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ldvrl_runtime.fileio import atomic_open
 
     ok = [r for r in results if r.get("stages")]
     colors = {"ingest": "#117733", "detect": "#cc6677", "preprocess": "#ddcc77", "infer": "#4477aa",

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 if TYPE_CHECKING:
-    from ldvrl_bench.agents.ablation import Plan
+    from ldvrl_bench.training.ablation import Plan
 
 ablation_app = typer.Typer(no_args_is_help=True, help="The single-factor DQN ablation: plan, run (resumable), "
                                                       "report on the validation seeds.")
@@ -20,7 +20,7 @@ DEFAULT_OUT = Path("runs/ablation")
 def _plan_from_options(out: Path, episodes: int | None, seeds: str | None, env: str | None, env_set: list[str],
                        agent_set: list[str]) -> Plan:
     """The plan the options ask for; with none given and a plan recorded in ``out``, that one."""
-    from ldvrl_bench.agents.ablation import DEFAULT_EPISODES, PLAN_FILE, make_plan, read_plan
+    from ldvrl_bench.training.ablation import DEFAULT_EPISODES, PLAN_FILE, make_plan, read_plan
     from ldvrl_runtime.seeds import parse_seeds
 
     if (out / PLAN_FILE).is_file() and episodes is None and seeds is None and env is None and not env_set \
@@ -63,7 +63,7 @@ def run(out: Path = _OUT, episodes: int | None = _EPISODES, seeds: str | None = 
                                                           "paper+loss-s0.")) -> None:
     """Train the plan's runs one at a time into --out; a rerun skips finished runs and resumes an interrupted one
     (with no plan options, it continues the plan recorded in --out)."""
-    from ldvrl_bench.agents.ablation import check_out, run_plan
+    from ldvrl_bench.training.ablation import check_out, run_plan
 
     p = _plan_from_options(out, episodes, seeds, env, env_set, agent_set)
     check_out(out, p)
@@ -86,8 +86,8 @@ def report(directory: Path = typer.Argument(..., help="The ablation's folder (it
                                                                  "[default 30]."),
            n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs.")) -> None:
     """Fly every finished run on the validation seeds (suite seed 100) and write ablation.md/.csv/.png/.json."""
-    from ldvrl_bench.agents.ablation import REPORT_CONDITIONS, REPORT_EPISODES, report_markdown
-    from ldvrl_bench.agents.ablation import report as make_report
+    from ldvrl_bench.training.ablation import REPORT_CONDITIONS, REPORT_EPISODES, report_markdown
+    from ldvrl_bench.training.ablation import report as make_report
 
     if not directory.is_dir():
         raise ValueError(f"{directory} is not a folder: give the ablation's --out folder")

@@ -11,10 +11,12 @@ from rich.console import Console
 from rich.table import Table
 
 from ldvrl_bench.cli.bench_deploy import pipeline_cmd, quantize_cmd
+from ldvrl_bench.cli.detect import detect
 from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
 bench_app = typer.Typer(no_args_is_help=True, help="Throughput and memory benchmarks.")
+bench_app.command("detect")(detect)
 bench_app.command("pipeline")(pipeline_cmd)
 bench_app.command("quantize")(quantize_cmd)
 
@@ -122,7 +124,7 @@ def replay_cmd(
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Replay-buffer memory (bytes held, RSS growth) and sample throughput for a full buffer."""
-    from ldvrl_bench.agents.speed import bench_replay
+    from ldvrl_bench.bench.update import bench_replay
 
     if out is not None:
         check_new_file(out, force=force)
@@ -136,3 +138,36 @@ def replay_cmd(
               f"{res['naive_float32_bytes'] / 1e6:.0f}", f"{res['sample_p50_ms']:.2f}",
               f"{res['sample_transitions_per_s']:,.0f}")
     Console().print(t)
+
+
+@bench_app.command("update")
+def update_cmd(
+    what: str = typer.Option("updates", help="updates (env step vs action vs sampling vs gradient update, per "
+                                             "update variant), options (the tuned DQN's update with each "
+                                             "option: n-step, dueling, ...) or checkpoint (size, write time, "
+                                             "resume memory)."),
+    compile_nets: bool = typer.Option(False, "--compile", help="updates: also time torch.compile (slow to compile)."),
+    ddpg: bool = typer.Option(False, "--ddpg", help="updates: also time the DDPG update."),
+    min_time: float = typer.Option(3.0, min=0.1, max=600.0, help="updates: seconds of timed updates per variant."),
+    threads: int = typer.Option(1, min=1, max=256, help="options: torch threads."),
+    calls: int = typer.Option(120, min=5, max=100_000, help="options: timed calls per variant."),
+    out: Path | None = typer.Option(None, help="Write the result record to this JSON file (a new file)."),
+) -> None:
+    """Where a training step's time goes: env step, action selection, replay sampling, gradient update."""
+    from ldvrl_bench.bench import update
+
+    kinds = ("updates", "options", "checkpoint")
+    if what not in kinds:
+        raise ValueError(f"--what {what!r} is not one of {', '.join(kinds)}")
+    if out is not None:
+        check_new_file(out, force=False)
+    if what == "checkpoint":
+        res = update.bench_checkpoint()
+    elif what == "options":
+        res = update.time_dqn_options(threads=threads, calls=calls)
+    else:
+        res = update.run(compile_nets=compile_nets, ddpg=ddpg, min_time_s=min_time)
+    config = {"what": what, "compile": compile_nets, "ddpg": ddpg, "min_time": min_time, "threads": threads,
+              "calls": calls}
+    if not _emit("agents-speed", res, config, 0, out, out is None):
+        typer.echo(f"wrote {out}")

@@ -25,8 +25,8 @@ def rollout(
 ) -> None:
     """Run a reference policy; print per-episode length, return and outcome."""
     from ldvrl_bench.agents.baselines import make_policy
-    from ldvrl_bench.agents.episodes import run_episode
     from ldvrl_bench.sim import TrackingEnv
+    from ldvrl_bench.sim.episodes import run_episode
     from ldvrl_bench.sim.video import episode_frame, write_gif
     from ldvrl_runtime.fileio import check_new_file
 

@@ -60,9 +60,9 @@ def evaluate(
                                          rich_help_panel="Detector"),
 ) -> None:
     """Success rate, mean length and return, collisions, target losses, each with a 95% bootstrap CI."""
-    from ldvrl_bench.agents.evaluation import METRICS
-    from ldvrl_bench.agents.evaluation import evaluate as run_eval
-    from ldvrl_bench.cli.train import parse_assignments
+    from ldvrl_bench.evaluation.evaluate import METRICS
+    from ldvrl_bench.evaluation.evaluate import evaluate as run_eval
+    from ldvrl_bench.runs.config import parse_assignments
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     overrides = parse_assignments(env_set, "--env-set")
@@ -188,13 +188,15 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
                env: str, overrides: dict[str, Any], out: Path | None, n_boot: int, as_json: bool,
                only: list[str] | None = None) -> None:
     """``evaluate --suite``: every run and the baseline in every condition; the table, CSV and heat map."""
-    from ldvrl_bench.agents.evaluation import POLICIES, apply_env_overrides, model_file_of
-    from ldvrl_bench.agents.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
+    from ldvrl_bench.evaluation.evaluate import POLICIES
+    from ldvrl_bench.evaluation.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
+    from ldvrl_bench.runs.config import apply_env_overrides
+    from ldvrl_bench.runs.rundir import model_file_of
     from ldvrl_runtime.provenance import result_record
 
     conditions, default_episodes = suite_conditions(suite)
     if only is not None:
-        from ldvrl_bench.agents.suite import CONDITIONS
+        from ldvrl_bench.evaluation.suite import CONDITIONS
 
         unknown = [c for c in only if c not in CONDITIONS]
         if unknown:

@@ -27,7 +27,7 @@ def export(
 ) -> None:
     """Export the Q-network to ONNX (the runtime's contract: named inputs, dynamic batch, metadata), check it
     against torch on recorded states, and write it with a sidecar manifest (sha256, parity figures)."""
-    from ldvrl_bench.agents.export import export_model
+    from ldvrl_bench.models.export import export_model
 
     res = export_model(run, out, force=force, n_states=states, seed=seed, tolerance=tolerance, states_from=states_from,
                        precision=precision, min_agreement=min_agreement)
@@ -67,8 +67,8 @@ def ship_agent(
     snapshots instead of its final model, or, without --run, a model derived from several runs (a `weights
     ensemble`), whose sources go into NAME.json. `ldvrl-bench export --run weights/NAME.pt` then carries
     that result into the ONNX sidecar."""
-    from ldvrl_bench.agents.model_io import ship_model
-    from ldvrl_bench.agents.suite import policy_evaluation
+    from ldvrl_bench.evaluation.suite import policy_evaluation
+    from ldvrl_bench.models.ship import ship_model
     from ldvrl_runtime import paths
 
     if run is None and model is None:

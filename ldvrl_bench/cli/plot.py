@@ -37,7 +37,7 @@ def plot(
     force: bool = typer.Option(False, "--force", help="Write into an --out folder that already holds files."),
 ) -> None:
     """Average episode length and return per epoch, mean and 95% band over seeds (Figs. 8-11)."""
-    from ldvrl_bench.agents.plotting import plot_runs
+    from ldvrl_bench.evaluation.plots import plot_runs
 
     check_new_folder(out, force=force)
     dirs, unmatched = expand_runs(runs)

@@ -2,71 +2,27 @@
 
 from __future__ import annotations
 
-import json
-from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING
 
 import typer
 
+from ldvrl_bench.runs.config import new_run_configs
+from ldvrl_bench.runs.rundir import resumed_run_configs
+
 if TYPE_CHECKING:
-    from ldvrl_bench.agents.model_io import AgentConfig
-
-ConfigT = TypeVar("ConfigT", bound="AgentConfig")
-
-
-def parse_assignments(items: list[str], what: str) -> dict[str, Any]:
-    """``["a=1", "b=true", "c=[1,2]", "d=null"]`` -> {"a": 1, "b": True, "c": [1, 2], "d": None} (JSON values,
-    else strings). ``None`` / ``none`` also mean null: ``--env-set world_seed=None`` is what a Python user types."""
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"{what} expects KEY=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        if v.strip() in ("None", "none"):
-            out[k.strip()] = None
-            continue
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
-    return out
-
-
-def apply_agent_overrides(cfg: ConfigT, overrides: dict[str, Any]) -> ConfigT:
-    """``cfg`` with ``--set`` overrides (``field`` or ``network.field``), each type-checked against its field."""
-    from ldvrl_bench.agents.networks import NetworkConfig
-    from ldvrl_runtime.configs import check_value
-
-    net: dict[str, Any] = {}
-    top: dict[str, Any] = {}
-    for k, v in overrides.items():
-        if k.startswith("network."):
-            key = k.split(".", 1)[1]
-            net[key] = check_value(NetworkConfig, key, v)
-        elif k == "network":
-            raise ValueError("--set network=... is not supported: set its fields, e.g. --set network.fc_dims=[64]")
-        else:
-            top[k] = check_value(type(cfg), k, v)
-    return replace(cfg, network=replace(cfg.network, **net), **top)
+    from ldvrl_bench.agents.registry import AgentConfig
 
 
 def _check_out(out: Path, force: bool) -> None:
     """Refuse an --out that is a file, or an existing folder holding something other than a run (unless forced)."""
-    from ldvrl_bench.agents.training import is_run_directory
+    from ldvrl_bench.runs.rundir import is_run_directory
 
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a run directory: choose a directory such as runs/NAME")
     if out.is_dir() and not is_run_directory(out) and any(out.iterdir()) and not force:
         raise ValueError(f"--out {out} is an existing folder that is not a training run: choose a new one "
                          f"(e.g. runs/NAME) or pass --force to write the run into it")
-
-
-def _done_episodes(out: Path) -> int:
-    from ldvrl_runtime.provenance import read_json_key
-
-    latest = out / "checkpoints" / "LATEST"
-    return int(read_json_key(latest, "episode", "checkpoint pointer")) if latest.is_file() else 0
 
 
 def train(
@@ -105,10 +61,7 @@ def train(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars (warm-up, episodes)."),
 ) -> None:
     """Train an agent; writes config.json, episodes.csv, tb/, checkpoints/, model.pt and summary.json."""
-    from ldvrl_bench.agents.ddpg import DDPGConfig
-    from ldvrl_bench.agents.dqn import DQNConfig
-    from ldvrl_bench.agents.training import RunConfig, read_run_record, saved_configs
-    from ldvrl_bench.agents.training import train as run_training
+    from ldvrl_bench.training.loop import train as run_training
 
     cfg: AgentConfig
     if resume:
@@ -122,40 +75,13 @@ def train(
         if conflicts:
             raise ValueError(f"--resume continues {out} with its saved configs: {', '.join(conflicts)} would be "
                              f"ignored; drop {'it' if len(conflicts) == 1 else 'them'} (only --episodes may change)")
-        rc, cfg = saved_configs(read_run_record(out))
-        if episodes is not None:
-            done = _done_episodes(out)
-            if episodes < done:
-                raise ValueError(f"--episodes {episodes} is below the {done} episodes {out} has already done")
-            rc = replace(rc, episodes=episodes)
+        rc, cfg = resumed_run_configs(out, episodes)
     else:
         _check_out(out, force)
-        algo = algo or "dqn"
-        if algo not in ("dqn", "ddpg"):
-            raise ValueError(f"--algo must be dqn or ddpg, got {algo!r}")
-        base: type[DQNConfig] | type[DDPGConfig] = DQNConfig if algo == "dqn" else DDPGConfig
-        cfg = base.preset_named(preset or "paper")
-        overrides = parse_assignments(agent_set, "--set")
-        overrides["network.encoder"] = encoder or "stack"
-        if precision is not None:
-            overrides["precision"] = precision
-        cfg = apply_agent_overrides(cfg, overrides)
-        from ldvrl_bench.agents.evaluation import apply_env_overrides
-
-        env_kwargs: dict[str, Any] = {}
-        wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()
-        if env_preset is not None:
-            from ldvrl_bench.agents.suite import training_preset
-
-            chosen = training_preset(env_preset)
-            env_kwargs, wrappers = dict(chosen["env_kwargs"]), chosen["wrappers"]
-        # the one --env-set rule (evaluate's too): type-checked by field, reward.FIELD / speeds.FIELD nested
-        env_kwargs = apply_env_overrides(env or "uav", env_kwargs, parse_assignments(env_set, "--env-set"))
-        rc = RunConfig(algo=algo, episodes=episodes or 400, seed=seed or 0, env=env or "uav",
-                       env_kwargs=env_kwargs, wrappers=wrappers, input_kind=input_kind or "depth",
-                       checkpoint_every=checkpoint_every or 25, snapshot_every=snapshot_every or 0,
-                       torch_threads=threads or 1,
-                       tensorboard=True if tensorboard is None else tensorboard)
+        rc, cfg = new_run_configs(algo=algo, encoder=encoder, input_kind=input_kind, preset=preset,
+                                  episodes=episodes, seed=seed, env=env, env_set=env_set, env_preset=env_preset,
+                                  agent_set=agent_set, precision=precision, checkpoint_every=checkpoint_every,
+                                  snapshot_every=snapshot_every, threads=threads, tensorboard=tensorboard)
     from ldvrl_bench.agents.common import slow_precision_warning
 
     slow = slow_precision_warning(cfg.precision)

@@ -1,4 +1,4 @@
-"""`ldvrl-bench weights ...`: the shipped cfgs, seeded weights, ONNX export and file checks."""
+"""`ldvrl-bench weights ...`: the shipped cfgs, seeded YOLO weights, their ONNX export and file checks."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from ldvrl_runtime.detectors.model_files import regenerate_command
 
 weights_app = typer.Typer(no_args_is_help=True,
                           help="Model files: the shipped ones, YOLO cfgs, seeded (untrained) darknet weights, ONNX "
-                               "export.")
+                               "export, checks. Agent models are derived under `ldvrl-bench agent`.")
 
 
 @contextlib.contextmanager
@@ -98,74 +98,6 @@ def export_onnx_cmd(
     with _named_files():
         path = export_onnx_file(cfg, weights, out, size=wh, dynamic_size=dynamic_size)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes)")
-
-
-@weights_app.command("mirror-symmetrise")
-def mirror_symmetrise(
-    model: Path = typer.Argument(..., help="A DQN model file (.pt: a run's model.pt, a snapshot, weights/NAME.pt)."),
-    out: Path | None = typer.Option(None, help="Destination .pt (default: MODEL's name with -mirror, beside it)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
-) -> None:
-    """Write a mirror-symmetric copy of a trained DQN: Q(s, a) averaged with Q(mirrored s, mirrored a).
-
-    Same weights, one config flag (agent_config.mirror_symmetric); the policy then flies a left-right
-    mirrored world exactly as its mirror image. Evaluate, export and ship the new file like any model.
-    """
-    from ldvrl_bench.agents.model_io import mirror_symmetrise_model
-
-    dst = out if out is not None else model.with_name(f"{model.stem}-mirror{model.suffix or '.pt'}")
-    with _named_files():
-        rec = mirror_symmetrise_model(model, dst, force=force)
-    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): {model} with mirror_symmetric on")
-
-
-@weights_app.command("average")
-def average(
-    models: list[Path] = typer.Argument(..., help="Two or more snapshots of one DQN run "
-                                        "(RUN/snapshots/model-EPISODE.pt, or its model.pt)."),
-    out: Path = typer.Option(..., help="Destination .pt (a new file)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
-) -> None:
-    """Write the uniform weight average of snapshots of one DQN run (stochastic weight averaging).
-
-    One policy from the late snapshots of a run, instead of a choice among them on a few validation episodes
-    (docs/generalisation.md, phase 6). Evaluate, export and ship the new file like any model.
-    """
-    from ldvrl_bench.agents.model_io import average_models
-
-    with _named_files():
-        rec = average_models(list(models), out, force=force)
-    episodes = ", ".join(str(m["episode"]) for m in rec["derived_from"]["models"])
-    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the mean of {len(models)} snapshots "
-               f"(episodes {episodes})")
-
-
-@weights_app.command("ensemble")
-def ensemble(
-    models: list[Path] = typer.Argument(..., help="Two or more DQN models of one setting (e.g. each seed's chosen "
-                                        "snapshot)."),
-    out: Path = typer.Option(..., help="Destination .pt (a new file)."),
-    rule: str = typer.Option("mean", help="mean (the mean Q-value), vote (the action most members rank first, "
-                                          "ties by the mean Q) or cautious (the vote, but Hover wherever any "
-                                          "member ranks it first)."),
-    mirror: bool = typer.Option(False, "--mirror", help="Each member also votes on the left-right mirrored "
-                                "observation (twice the voters and the forward cost; a mirror-symmetric policy)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
-) -> None:
-    """Write a Q-ensemble: one policy from several DQNs of one setting (e.g. three seeds' chosen snapshots).
-
-    The models must be seeds of one setting (the same agent, env, wrappers and frames); the forward cost
-    is their sum (docs/generalisation.md, phase 7). Evaluate and export the new file like any model (ONNX:
-    one graph, served by ldvrl-run).
-    """
-    from ldvrl_bench.agents.model_io import ensemble_models
-
-    with _named_files():
-        rec = ensemble_models(list(models), out, rule=rule, mirror=mirror, force=force)
-    seeds = ", ".join(str(m["seed"]) for m in rec["derived_from"]["models"])
-    twins = " and their mirror images" if mirror else ""
-    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the {rule} of {len(models)} models{twins} "
-               f"(run seeds {seeds})")
 
 
 @weights_app.command("verify")

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_bench.sim.source import make_sim_source
 from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds, VelocityCommand
 from ldvrl_runtime.detectors.registry import detector_maker
 from ldvrl_runtime.io.base import EpisodeEnd, EpisodeStart, Event, Frame, Sink
@@ -132,8 +133,6 @@ def record_bag(model: str | os.PathLike[str], out: str | os.PathLike[str], *, ep
     Returns:
         path, bytes, decisions, the in-process run's episodes (env seed, outcome, success, length) and actions.
     """
-    from ldvrl_bench.sim.source import make_sim_source  # lazy: the simulator needs pybullet (the sim extra)
-
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if depth_encoding not in DEPTH_ENCODINGS:

@@ -48,11 +48,17 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ldvrl_bench.agents.baselines import ServoPolicy
+from ldvrl_bench.agents.common import set_torch_threads
+from ldvrl_bench.data.episodes import _recorder
+from ldvrl_bench.sim import EnvConfig, TrackingEnv
+from ldvrl_bench.sim.episodes import run_episode
 from ldvrl_runtime.configs import config_from_dict, config_to_dict
 from ldvrl_runtime.detectors import Detection, SegMaskDetector
 from ldvrl_runtime.fileio import atomic_directory, check_new_folder
 from ldvrl_runtime.frames import INPUT_KINDS, quantize_depth
-from ldvrl_runtime.paths import portable_path
+from ldvrl_runtime.paths import portable_path, shipped_file
+from ldvrl_runtime.provenance import result_record
 
 #: THE format tag of the manifest (the dataset contract).
 DATASET_FORMAT = "ldvrl-detect-dataset v1"
@@ -353,8 +359,6 @@ def flight_frames(env: Any, policy: Callable[[dict[str, np.ndarray]], int], sour
                   rng: np.random.Generator, max_episodes: int = 200) -> Iterator[LabelledFrame]:
     """``count`` labelled frames along episodes of ``policy`` in ``env`` (obs_mode "full"): the newest frame
     of every ``stride``-th observation (the reset's first), episodes from env seeds drawn from ``rng``."""
-    from ldvrl_bench.agents.episodes import run_episode
-
     taken: list[LabelledFrame] = []
     for _ in range(max_episodes):
         if len(taken) >= count:
@@ -371,10 +375,6 @@ def flight_frames(env: Any, policy: Callable[[dict[str, np.ndarray]], int], sour
 
 def _dqn_policy(model: str | None) -> tuple[Callable[[dict[str, np.ndarray]], int], dict[str, Any], dict[str, Any]]:
     """(action of obs, env config dict, description) of the DQN that flies the ``dqn_flight`` episodes."""
-    from ldvrl_bench.agents.common import set_torch_threads
-    from ldvrl_bench.data.episodes import _recorder  # THE loader of a DQN recorder (model file -> act, env config)
-    from ldvrl_runtime.paths import shipped_file
-
     set_torch_threads(1)  # one decision at a time: more threads only contend (and 1 thread is deterministic)
     path = model if model is not None else str(shipped_file("dqn-depth-stack.pt"))
     act, _, env_config, desc = _recorder(path)
@@ -388,9 +388,6 @@ def generate_frames(cfg: DetectDatasetConfig,
     Returns:
         {"world_seeds": {split: [...]}, "flight_models": {...}, "env_config": {...}}.
     """
-    from ldvrl_bench.agents.baselines import ServoPolicy
-    from ldvrl_bench.sim import EnvConfig, TrackingEnv
-
     n_worlds = cfg.n_worlds
     seeds = draw_world_seeds(cfg.seed, n_worlds)
     per_split = split_worlds(n_worlds, cfg.split_fractions)
@@ -585,9 +582,6 @@ def build_detect_dataset(cfg: DetectDatasetConfig, out: str | os.PathLike[str], 
     Raises:
         ValueError: ``out`` is a file or a non-empty folder.
     """
-    from ldvrl_bench.sim import EnvConfig
-    from ldvrl_runtime.provenance import result_record
-
     dest = check_new_folder(out, force=False)
     env_cfg = EnvConfig.from_dict(dict(cfg.env))
     bar = None

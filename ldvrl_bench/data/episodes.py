@@ -2,7 +2,7 @@
 
 The file format is the runtime's (:mod:`ldvrl_runtime.io.recording`: one ``.npz``, JSON header, no
 pickle, written atomically), so ``ldvrl-run --source FILE`` replays it with nothing but the runtime.
-Episodes are played by THE episode runner (:func:`ldvrl_bench.agents.episodes.run_episode`) on the
+Episodes are played by THE episode runner (:func:`ldvrl_bench.sim.episodes.run_episode`) on the
 held-out evaluation env seeds of ``ldvrl-bench evaluate --seeds S``: episode i uses
 ``eval_env_seed(S, i)``, so a recording of the shipped DQN holds exactly the states ``evaluate`` sees.
 """
@@ -16,11 +16,16 @@ from typing import Any
 
 import numpy as np
 
+from ldvrl_bench.agents.baselines import ServoPolicy
+from ldvrl_bench.runs.model_files import load_model
+from ldvrl_bench.sim import EnvConfig, TrackingEnv
+from ldvrl_bench.sim.episodes import run_episode
 from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.frames import obs_to_codes
 from ldvrl_runtime.io.recording import write_recording
 from ldvrl_runtime.provenance import result_record
+from ldvrl_runtime.seeds import eval_env_seed
 
 #: Recorder names that are not model files.
 BASELINE_RECORDERS = ("servo",)
@@ -31,15 +36,12 @@ def _recorder(model: str) -> tuple[Callable[[dict[str, np.ndarray]], int], Calla
                                    dict[str, Any], dict[str, Any]]:
     """(action of obs, Q-values of obs or None, env config dict, recorder description)."""
     if model == "servo":
-        from ldvrl_bench.agents.baselines import ServoPolicy
-
         servo = ServoPolicy()
         return servo, None, {}, {"policy": "servo", "model": None, "sha256": None}
     path = Path(model)
     if path.suffix != ".pt" or not path.is_file():
         raise ValueError(f"--model must be 'servo' or an existing .pt model file (weights/dqn-depth-stack.pt), "
                          f"got {model!r}")
-    from ldvrl_bench.agents.model_io import load_model
 
     agent, rec = load_model(path)
     if getattr(agent, "algo", rec.get("algo")) != "dqn":
@@ -73,10 +75,6 @@ def record_episodes(model: str, out: str | os.PathLike[str], *, episodes: int = 
     Returns:
         A summary: path, bytes, decisions, episodes (env seed, outcome, length each).
     """
-    from ldvrl_bench.agents.episodes import run_episode
-    from ldvrl_bench.sim import EnvConfig, TrackingEnv
-    from ldvrl_runtime.seeds import eval_env_seed
-
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     dest = check_new_file(out, force=force)

@@ -35,7 +35,7 @@ class RewardConfig:
             min(1, floor / d_n), i.e. 1/d scaled so that it reaches 1 at d_n = floor (d_n = d / half-diagonal).
         penalty_floor: no non-terminal step is worse than this (collision and loss: -1 by default).
         collision_reward: reward of a collision / leaving the area (-1; any finite value <= penalty_floor:
-            below -1 makes ending an episode cost more than a few bad steps, docs/generalisation.md phase 5).
+            below -1 makes ending an episode cost more than a few bad steps).
         lost_reward: reward of the step on which the target is lost (-1; the same range).
     """
 
@@ -68,7 +68,7 @@ class RewardConfig:
             raise ValueError(f"RewardConfig.penalty_floor must be in (-1, 0), got {self.penalty_floor!r}")
         for name in ("collision_reward", "lost_reward"):
             # at most the floor, so that ending an episode is never cheaper than one bad step; below -1 is
-            # allowed so that ending it can also cost more than flying on (docs/generalisation.md, phase 5)
+            # allowed so that ending it can also cost more than flying on
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v <= self.penalty_floor):
                 raise ValueError(f"RewardConfig.{name} must be a finite number <= penalty_floor "

@@ -285,7 +285,8 @@ class SimVehicle:
         self.config = cfg = config or VehicleConfig()
         self.connection_string = connection
         self.speeds = speeds
-        device, baud = wire.check_connection(connection, listen_on_any_port=True)  # never a file pymavlink would replay or run
+        # never a file pymavlink would replay or run
+        device, baud = wire.check_connection(connection, listen_on_any_port=True)
         try:
             self._conn = mavutil.mavlink_connection(device, baud=baud or 57600, source_system=cfg.system_id,
                                                     source_component=cfg.component_id)

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ldvrl_bench.sim.config import EnvConfig
+from ldvrl_bench.sim.path import TargetPath
+from ldvrl_bench.sim.world import plan_obstacles
 from ldvrl_runtime.fileio import atomic_open
 from ldvrl_runtime.frames import normalize_depth
 
@@ -63,9 +66,6 @@ def draw_map(out: str | Path, world_seed: int = 0, mirrored: bool = False) -> Pa
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    from ldvrl_bench.sim.config import EnvConfig
-    from ldvrl_bench.sim.path import TargetPath
-    from ldvrl_bench.sim.world import plan_obstacles
 
     cfg = EnvConfig()
     path = TargetPath(scale=cfg.path_scale, mirrored=mirrored)

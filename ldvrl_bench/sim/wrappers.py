@@ -39,7 +39,9 @@ import gymnasium as gym
 import numpy as np
 
 from ldvrl_runtime.actions import Action, validate_action
+from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.detectors.base import Detector, detection_to_box
+from ldvrl_runtime.detectors.registry import DetectorOptions, build_detector, get_detector, model_summary
 from ldvrl_runtime.frames import NO_BOX, OBS_FRAMES_KEY
 
 __all__ = ["WRAPPERS", "ActionLatency", "BoxNoise", "DetectorBox", "DetectorStats", "FrameDrop", "StereoDepthNoise",
@@ -359,8 +361,6 @@ class DetectorBox(gym.Wrapper[Obs, Any, Obs, Any]):
     def __init__(self, env: gym.Env[Obs, Any], detector: str = "seg", input_kind: str | None = None,
                  on_episode: Callable[[DetectorStats], object] | None = None, **options: Any) -> None:
         super().__init__(env)
-        from ldvrl_runtime.configs import config_from_dict
-        from ldvrl_runtime.detectors.registry import DetectorOptions, build_detector, get_detector, model_summary
 
         cfg = _config(env)
         base = env.unwrapped
@@ -416,8 +416,6 @@ class DetectorBox(gym.Wrapper[Obs, Any, Obs, Any]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Obs, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         if self._fixed is None:
-            from ldvrl_runtime.detectors.registry import build_detector
-
             self.detector = build_detector(self.detector_name, dataclasses.replace(
                 self.options, target_id=int(self.env.unwrapped.target_id)))  # type: ignore[attr-defined]
         self.stats = DetectorStats(None if seed is None else int(seed), self.summary)

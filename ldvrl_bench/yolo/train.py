@@ -36,15 +36,20 @@ from typing import Any
 import numpy as np
 import torch
 
+from ldvrl_bench.yolo import coco_eval
 from ldvrl_bench.yolo.anchors import format_anchors, kmeans_anchors, mean_best_iou
 from ldvrl_bench.yolo.augment import NO_AUGMENT, AugmentConfig, augment
 from ldvrl_bench.yolo.cfgs import CHANNELS, DEFAULT_SIZE, yolov4_tiny_cfg
+from ldvrl_bench.yolo.coco_eval import coco_metrics
 from ldvrl_bench.yolo.data import DetectSplit, boxes_to_network, load_split, read_manifest, to_network_input
+from ldvrl_bench.yolo.files import _write_sidecar, export_onnx_file
 from ldvrl_bench.yolo.loss import LossGains, yolo_loss
 from ldvrl_bench.yolo.model import DarknetYolo
 from ldvrl_bench.yolo.targets import IOU_THRESH, assign
 from ldvrl_runtime.configs import config_from_dict
 from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg
+from ldvrl_runtime.detectors.model_files import sha256_file
+from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
 from ldvrl_runtime.detectors.yolo import YoloDetector
 from ldvrl_runtime.detectors.yolo_layout import YoloLayout
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic, write_text_atomic
@@ -212,8 +217,6 @@ def coco_map(split: DetectSplit, detections: list[list[tuple[float, float, float
     """mAP@0.5 and mAP@0.5:0.95 of ``detections`` against the split's labels, by THE COCO evaluation
     (``ldvrl_bench.yolo.coco_eval.coco_metrics``: pycocotools). The run's own validation number; the reported
     test mAP is ``ldvrl-bench eval-detector``'s on the exported file."""
-    from ldvrl_bench.yolo.coco_eval import coco_metrics
-
     w, h = split.frame_size
     images: list[dict[str, Any]] = []
     anns: list[dict[str, Any]] = []
@@ -407,16 +410,12 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def dataset_sha256(data_dir: str | os.PathLike[str]) -> str:
     """sha256 of the dataset's manifest.json (it lists every file's sha256: this one names the whole dataset)."""
-    from ldvrl_runtime.detectors.model_files import sha256_file
-
     return sha256_file(Path(data_dir) / "manifest.json")
 
 
 def finish_run(run: Path, model: DarknetYolo, cfg: DetectorTrainConfig, rows: list[dict[str, Any]],
                train: DetectSplit) -> dict[str, Any]:
     """Export the final model (darknet ``.weights`` + ONNX, both with sidecars) and write ``summary.json``."""
-    from ldvrl_bench.yolo.files import _write_sidecar, export_onnx_file
-
     weights = model.save_darknet_weights(run / "model.weights", seen=rows[-1]["step"] * cfg.batch if rows else 0)
     ds_sha = dataset_sha256(cfg.data)
     fields = {"trained": True, "dataset": portable_path(cfg.data), "dataset_manifest_sha256": ds_sha,
@@ -438,9 +437,6 @@ def finish_run(run: Path, model: DarknetYolo, cfg: DetectorTrainConfig, rows: li
 def evaluate_onnx(path: str | os.PathLike[str], cfg: DetectorTrainConfig, split: str = "test") -> dict[str, Any]:
     """THE test mAP of an ONNX detector file (``ldvrl_bench.yolo.coco_eval``, what ``ldvrl-bench eval-detector``
     reports) on ``split`` of ``cfg.data``, through ``OnnxYoloDetector`` (ORT)."""
-    from ldvrl_bench.yolo import coco_eval
-    from ldvrl_runtime.detectors.onnx_yolo import OnnxYoloDetector
-
     data = coco_eval.load_split(cfg.data, split, cfg.input_kind)
     det = OnnxYoloDetector(path, size=(cfg.width, cfg.height), conf_threshold=0.001, intra_op_threads=1)
     m = coco_eval.evaluate_detector(det, data)

@@ -47,11 +47,16 @@ from pathlib import Path
 from typing import Any
 
 from ldvrl_bench.data.detect import SPLITS
+from ldvrl_bench.yolo import coco_eval
+from ldvrl_bench.yolo.data import read_manifest
+from ldvrl_bench.yolo.ship import to_fp16_storage
+from ldvrl_bench.yolo.train import dataset_sha256
 from ldvrl_runtime import paths
 from ldvrl_runtime.configs import config_from_dict
-from ldvrl_runtime.detectors.onnx_ultralytics import META_ARCH, META_DATASET_SHA, META_TRAINED
+from ldvrl_runtime.detectors.model_files import read_sidecar, sha256_file, sidecar_path, update_dir_manifest
+from ldvrl_runtime.detectors.onnx_ultralytics import META_ARCH, META_DATASET_SHA, META_TRAINED, OnnxUltralyticsDetector
 from ldvrl_runtime.detectors.registry import ULTRALYTICS_ARCHS
-from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
+from ldvrl_runtime.fileio import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ldvrl_runtime.provenance import result_record
 
 #: The pinned release the extra installs (``pyproject.toml``'s ``ultralytics`` extra).
@@ -186,8 +191,6 @@ def write_dataset_mirror(cfg: UltralyticsTrainConfig, run: Path) -> Path:
     Raises:
         ValueError: bad dataset (see ``read_manifest``, ``dataset_split_files``), counts that disagree.
     """
-    from ldvrl_bench.yolo.data import read_manifest
-
     data = Path(cfg.data).expanduser().resolve()
     manifest = read_manifest(data)
     if cfg.input_kind not in manifest.get("inputs", []):
@@ -270,7 +273,6 @@ def export_onnx(ultra: Any, weights: Path, out: Path, cfg: UltralyticsTrainConfi
     for key, value in ((META_ARCH, cfg.arch), (META_TRAINED, "true"), (META_DATASET_SHA, dataset_sha)):
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
-    from ldvrl_runtime.fileio import write_bytes_atomic
 
     write_bytes_atomic(out, proto.SerializeToString())
     made.unlink()
@@ -279,8 +281,6 @@ def export_onnx(ultra: Any, weights: Path, out: Path, cfg: UltralyticsTrainConfi
 
 def write_sidecar(path: Path, fields: dict[str, Any]) -> Path:
     """``<path>.manifest.json``: the file's name, kind, sha256 and size, then ``fields`` (the registry reads it)."""
-    from ldvrl_runtime.detectors.model_files import sha256_file, sidecar_path
-
     record = {"file": path.name, "kind": "onnx", "sha256": sha256_file(path), "bytes": path.stat().st_size, **fields}
     write_json_atomic(sidecar_path(path), record)
     return sidecar_path(path)
@@ -304,7 +304,6 @@ def train_ultralytics(cfg: UltralyticsTrainConfig, out: str | os.PathLike[str], 
     """
     import torch
 
-    from ldvrl_bench.yolo.train import dataset_sha256
 
     run = Path(out).expanduser()
     check_run_folder(run, resume)
@@ -347,9 +346,6 @@ def evaluate_ultralytics_onnx(path: str | os.PathLike[str], data: str | os.PathL
                               size: tuple[int, int] = (128, 96)) -> dict[str, Any]:
     """THE test mAP of an Ultralytics ONNX file (``ldvrl_bench.yolo.coco_eval``, what ``eval-detector`` reports)
     on ``split`` of ``data``, through ``OnnxUltralyticsDetector`` (ORT, one thread, score threshold 0.001)."""
-    from ldvrl_bench.yolo import coco_eval
-    from ldvrl_runtime.detectors.onnx_ultralytics import OnnxUltralyticsDetector
-
     ds = coco_eval.load_split(Path(data), split, "rgb")
     det = OnnxUltralyticsDetector(path, size=size, conf_threshold=0.001, intra_op_threads=1)
     m = coco_eval.evaluate_detector(det, ds)
@@ -370,9 +366,6 @@ def ship_ultralytics(run: str | os.PathLike[str], name: str, weights_dir: str | 
     """
     import onnx
 
-    from ldvrl_bench.yolo.ship import to_fp16_storage
-    from ldvrl_runtime.detectors.model_files import read_sidecar, sidecar_path, update_dir_manifest
-    from ldvrl_runtime.fileio import write_bytes_atomic
 
     r, wd = Path(run), Path(weights_dir)
     if not name or "/" in name or name.startswith(".") or name.endswith(".onnx"):

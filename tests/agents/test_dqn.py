@@ -166,7 +166,7 @@ def test_bf16_autocast_keeps_the_q_head_in_float32():
 
 
 def test_stored_terminal_flags():
-    from ldvrl_bench.agents.training import stored_terminal
+    from ldvrl_bench.training.loop import stored_terminal
 
     paper, tuned = DQNConfig.paper(), DQNConfig.tuned()
     success, lost = {"outcome": "success"}, {"outcome": "lost"}

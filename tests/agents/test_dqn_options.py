@@ -12,9 +12,10 @@ import torch
 from table_networks import TableQ, hand_batch
 
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
-from ldvrl_bench.agents.model_io import load_model
 from ldvrl_bench.agents.networks import NetworkConfig
-from ldvrl_bench.agents.training import RunConfig, train
+from ldvrl_bench.runs.config import RunConfig
+from ldvrl_bench.runs.model_files import load_model
+from ldvrl_bench.training.loop import train
 from ldvrl_runtime.frames import FrameSpec
 
 SPEC = FrameSpec(width=32, height=32, n_frames=2)
@@ -140,7 +141,7 @@ def test_options_are_config_fields_with_defaults_off_and_checked():
 
 
 def test_the_train_command_sets_the_options():
-    from ldvrl_bench.cli.train import apply_agent_overrides, parse_assignments
+    from ldvrl_bench.runs.config import apply_agent_overrides, parse_assignments
 
     cfg = apply_agent_overrides(DQNConfig.tuned(), parse_assignments(["n_step=3", "dueling=true"], "--set"))
     assert cfg.n_step == 3 and cfg.dueling is True
@@ -150,12 +151,12 @@ def test_the_train_command_sets_the_options():
 
 @pytest.mark.parametrize("options", [{"n_step": 3}, {"dueling": True}])
 def test_each_option_still_learns_the_toy_credit_assignment_task(tmp_path, options):
-    """tests/agents/test_training_loop.py's learning test with the option on: with ``reward_delay=1`` no reward
+    """tests/training/test_training_loop.py's learning test with the option on: with ``reward_delay=1`` no reward
     depends on the current action, so the n-step sums and bootstrap (or the dueling head's Q) must carry the
     credit (measured: success 0.95 / 1.00 and return 23.1 / 26.8 for n_step=3 / dueling, vs 1.00 and 17.0
     without; random play ~16% and return ~4)."""
-    from ldvrl_bench.agents.episodes import run_episodes
-    from ldvrl_bench.agents.toy_env import ToyTrackingEnv
+    from ldvrl_bench.sim.episodes import run_episodes
+    from ldvrl_bench.sim.toy_env import ToyTrackingEnv
     from ldvrl_runtime.seeds import eval_env_seed
 
     env_kwargs = {"reward_delay": 1, "lost_reward": 0.0}
@@ -172,7 +173,7 @@ def test_each_option_still_learns_the_toy_credit_assignment_task(tmp_path, optio
 
 
 def test_assignments_are_json_and_none_means_null():
-    from ldvrl_bench.cli.train import parse_assignments
+    from ldvrl_bench.runs.config import parse_assignments
 
     got = parse_assignments(["a=1", "b=true", "c=[1,2]", "d=null", "e=None", "f=none", "g=random"], "--env-set")
     assert got == {"a": 1, "b": True, "c": [1, 2], "d": None, "e": None, "f": None, "g": "random"}

@@ -64,7 +64,7 @@ def test_a_dueling_network_exports_to_onnx_with_the_same_q_values(tmp_path):
     pytest.importorskip("onnxruntime")
     import onnxruntime as ort
 
-    from ldvrl_bench.agents.export import export_onnx_bytes
+    from ldvrl_bench.models.export import export_onnx_bytes
 
     torch.manual_seed(1)
     net = QNetwork(SPEC, NetworkConfig(fc_dims=(16,), head_hidden=(8,)), dueling=True).eval()

@@ -102,7 +102,7 @@ def test_a_symmetric_network_exports_to_onnx_with_the_same_q_values():
     pytest.importorskip("onnxruntime")
     import onnxruntime as ort
 
-    from ldvrl_bench.agents.export import export_onnx_bytes
+    from ldvrl_bench.models.export import export_onnx_bytes
 
     net = _net(True, seed=7)
     sess = ort.InferenceSession(export_onnx_bytes(net, {}), providers=["CPUExecutionProvider"])

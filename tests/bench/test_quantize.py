@@ -8,9 +8,9 @@ import pytest
 import torch
 from onnx import TensorProto, helper, numpy_helper
 
-from ldvrl_bench.agents.export import export_onnx_bytes, onnx_metadata, ort_session
 from ldvrl_bench.agents.networks import NetworkConfig, QNetwork
 from ldvrl_bench.bench import quantize as qz
+from ldvrl_bench.models.export import export_onnx_bytes, onnx_metadata, ort_session
 from ldvrl_runtime.actions import ActionSpeeds
 from ldvrl_runtime.frames import FrameSpec
 

@@ -52,32 +52,36 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench bench pipeline": (["--pipelines", "bogus"], "bogus"),
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench replay": (["--input", "thermal"], "thermal"),
+    "ldvrl-bench bench update": (["--what", "everything"], "everything"),
+    "ldvrl-bench suite choose": (["--record", f"{MISSING}.json"], f"{MISSING}.json"),
+    "ldvrl-bench suite pool": (["--record", f"{MISSING}.json", "--setting", "A=r0,r1", "--out", "out"],
+                               f"{MISSING}.json"),
     "ldvrl-bench dataset bag": (["--depth-encoding", "8UC1", "--out", "out/b.mcap"], "8UC1"),
     "ldvrl-bench dataset detect": (["--input", "thermal", "--out", "out/ds"], "thermal"),
     "ldvrl-bench dataset episodes": (["--model", f"{MISSING}.pt", "--out", "out/rec.npz"], f"{MISSING}.pt"),
     "ldvrl-bench dataset info": ([f"{MISSING}.npz"], f"{MISSING}.npz"),
     "ldvrl-bench dataset record": (["--policy", "psychic", "--out", "out/s.npz"], "psychic"),
-    "ldvrl-bench darknet-detector": (["--onnx", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
-    "ldvrl-bench detect": (["--method", "yolov9"], "yolov9"),
+    "ldvrl-bench detector darknet": (["--onnx", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
+    "ldvrl-bench bench detect": (["--method", "yolov9"], "yolov9"),
     "ldvrl-bench env map": (["--world-seed", "-1"], "'-1'"),
     "ldvrl-bench env rollout": (["--policy", "psychic"], "psychic"),
-    "ldvrl-bench eval-detector": (["--weights", f"{MISSING}.onnx", "--data", "out"], f"{MISSING}.onnx"),
+    "ldvrl-bench detector eval": (["--weights", f"{MISSING}.onnx", "--data", "out"], f"{MISSING}.onnx"),
     "ldvrl-bench evaluate": (["--run", MISSING], MISSING),
     "ldvrl-bench export": (["--run", f"{MISSING}.pt", "--out", "out/m.onnx"], f"{MISSING}.pt"),
     "ldvrl-bench models": (["--encoder", "gru"], "gru"),
     "ldvrl-bench plot": ([MISSING, "--out", "out/figs"], MISSING),
-    "ldvrl-bench ship-detector": (["--run", MISSING, "--name", "x"], MISSING),
-    "ldvrl-bench ship-agent": (["--run", MISSING], MISSING),
+    "ldvrl-bench detector ship": (["--run", MISSING, "--name", "x"], MISSING),
+    "ldvrl-bench agent ship": (["--run", MISSING], MISSING),
     "ldvrl-bench train": (["--out", "out/run", "--algo", "ppo"], "ppo"),
-    "ldvrl-bench train-detector": (["--data", MISSING, "--out", "out/run"], MISSING),
-    "ldvrl-bench weights average": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/avg.pt"], f"{MISSING}.pt"),
-    "ldvrl-bench weights ensemble": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/ens.pt"], f"{MISSING}.pt"),
+    "ldvrl-bench detector train": (["--data", MISSING, "--out", "out/run"], MISSING),
+    "ldvrl-bench agent average": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/avg.pt"], f"{MISSING}.pt"),
+    "ldvrl-bench agent ensemble": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/ens.pt"], f"{MISSING}.pt"),
     "ldvrl-bench weights cfgs": (["--out", EXISTING], EXISTING),  # a file where a folder is asked for
     "ldvrl-bench weights ensure": (["--arch", "yolov9"], "yolov9"),
     "ldvrl-bench weights export-onnx": (["--cfg", f"{MISSING}.cfg", "--weights", f"{MISSING}.weights",
                                          "--out", "out/m.onnx"], f"{MISSING}.cfg"),
     "ldvrl-bench weights init": (["--cfg", f"{MISSING}.cfg", "--out", "out/w.weights"], f"{MISSING}.cfg"),
-    "ldvrl-bench weights mirror-symmetrise": ([f"{MISSING}.pt"], f"{MISSING}.pt"),
+    "ldvrl-bench agent mirror-symmetrise": ([f"{MISSING}.pt"], f"{MISSING}.pt"),
     "ldvrl-bench weights shipped": (["--jsn"], "--jsn"),  # it takes no values: a mistyped option then
     "ldvrl-bench weights verify": ([f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-run": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
@@ -90,8 +94,8 @@ OPTION_GROUP_CASES: list[tuple[str, list[str], str]] = [
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--detector", "yolov4-tiny", "--detector-input", "thermal"],
      "thermal"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", "camera:x"], "camera:x"),  # sensor sources
-    ("ldvrl-bench train-detector", ["--data", "out", "--out", "out/run", "--arch", "yolov9n"], "yolov9n"),
-    ("ldvrl-bench detect", ["--method", "yolo11n", "--input", "depth"], "--input depth"),  # Ultralytics: rgb only
+    ("ldvrl-bench detector train", ["--data", "out", "--out", "out/run", "--arch", "yolov9n"], "yolov9n"),
+    ("ldvrl-bench bench detect", ["--method", "yolo11n", "--input", "depth"], "--input depth"),  # Ultralytics: rgb only
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--source", f"{MISSING}.mcap"], f"{MISSING}.mcap"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--depth-topic", "/no/such/topic"], "/no/such/topic"),
     ("ldvrl-run", ["--model", "weights/dqn.onnx", "--sink", "mavlink", "--mavlink", "bogus"], "'bogus'"),  # mavlink
@@ -106,6 +110,31 @@ def test_every_command_has_a_bad_value_case():
     assert not missing, f"commands without a bad-value case in BAD_VALUES (add one): {missing}"
     stale = sorted(set(BAD_VALUES) - set(ALL_COMMANDS))
     assert not stale, f"BAD_VALUES names commands that no longer exist: {stale}"
+
+
+#: Older spellings that keep working, hidden from --help: old command -> the command it is now.
+ALIASES = {"ldvrl-bench train-detector": "ldvrl-bench detector train",
+           "ldvrl-bench eval-detector": "ldvrl-bench detector eval",
+           "ldvrl-bench ship-detector": "ldvrl-bench detector ship",
+           "ldvrl-bench darknet-detector": "ldvrl-bench detector darknet",
+           "ldvrl-bench ship-agent": "ldvrl-bench agent ship",
+           "ldvrl-bench detect": "ldvrl-bench bench detect",
+           "ldvrl-bench weights average": "ldvrl-bench agent average",
+           "ldvrl-bench weights ensemble": "ldvrl-bench agent ensemble",
+           "ldvrl-bench weights mirror-symmetrise": "ldvrl-bench agent mirror-symmetrise"}
+
+
+@pytest.mark.parametrize("old", sorted(ALIASES))
+def test_an_old_spelling_runs_the_same_command_and_is_hidden(old: str, tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / EXISTING).write_text("mine")
+    new = ALIASES[old]
+    assert old not in ALL_COMMANDS and new in ALL_COMMANDS
+    args, named = BAD_VALUES[new]
+    assert _invoke(old, args)[:2] == _invoke(new, args)[:2]  # same exit code and error line
+    old_help, new_help = _invoke(old, ["--help"])[1], _invoke(new, ["--help"])[1]
+    assert old_help.split("Options")[1] == new_help.split("Options")[1]  # the same options
 
 
 def _invoke(command: str, args: list[str]) -> tuple[int, str, BaseException | None]:

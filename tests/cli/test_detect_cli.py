@@ -24,6 +24,7 @@ from ldvrl_bench.cli import app
 from ldvrl_bench.yolo.cfgs import micro_cfg
 
 runner = CliRunner()
+DETECT = ["bench", "detect"]  # the command under test
 FAST = ["--warmup", "1", "--min-runs", "3", "--min-time", "0", "--max-runs", "3"]
 
 
@@ -47,7 +48,7 @@ def micro_cfgs(tmp_path_factory):
 
 
 def test_seg_json_has_the_promised_fields(sample_path):
-    res = runner.invoke(app, ["detect", "--method", "seg", "--sample", str(sample_path), "--json", *FAST])
+    res = runner.invoke(app, [*DETECT, "--method", "seg", "--sample", str(sample_path), "--json", *FAST])
     assert res.exit_code == 0, res.output
     data = json.loads(res.output)
     for key in ("p50_ms", "p90_ms", "p99_ms", "mean_ms", "n", "method", "input", "size", "backend", "threads",
@@ -62,7 +63,7 @@ def test_seg_json_has_the_promised_fields(sample_path):
 @pytest.mark.parametrize("backend", ["opencv", "ort"])
 def test_yolo_with_a_given_cfg_runs_on_both_backends(tmp_path, sample_path, micro_cfgs, backend):
     out = tmp_path / "r.json"
-    res = runner.invoke(app, ["detect", "--method", "yolov4-tiny", "--input", "rgb", "--cfg", str(micro_cfgs["rgb"]),
+    res = runner.invoke(app, [*DETECT, "--method", "yolov4-tiny", "--input", "rgb", "--cfg", str(micro_cfgs["rgb"]),
                               "--backend", backend, "--threads", "1", "--sample", str(sample_path), "--out",
                               str(out), *FAST])
     assert res.exit_code == 0, res.output
@@ -74,7 +75,7 @@ def test_yolo_with_a_given_cfg_runs_on_both_backends(tmp_path, sample_path, micr
 
 
 def test_parity_flag_reports_agreement(tmp_path, sample_path, micro_cfgs):
-    res = runner.invoke(app, ["detect", "--parity", "--method", "yolov4", "--input", "depth", "--cfg",
+    res = runner.invoke(app, [*DETECT, "--parity", "--method", "yolov4", "--input", "depth", "--cfg",
                               str(micro_cfgs["depth"]), "--sample", str(sample_path), "--threads", "1"])
     assert res.exit_code == 0, res.output
     rep = json.loads(res.output)
@@ -91,13 +92,13 @@ def test_parity_flag_reports_agreement(tmp_path, sample_path, micro_cfgs):
     (["--compare"], "--compare needs --out"),
 ])
 def test_bad_input_is_a_clear_error(args, message):
-    res = runner.invoke(app, ["detect", *args])
+    res = runner.invoke(app, [*DETECT, *args])
     assert res.exit_code == 2, res.output
     assert message in res.output and "Traceback" not in res.output
 
 
 def test_missing_weights_name_the_init_command(tmp_path, sample_path, micro_cfgs):
-    res = runner.invoke(app, ["detect", "--method", "yolov4-tiny", "--cfg", str(micro_cfgs["rgb"]), "--input", "rgb",
+    res = runner.invoke(app, [*DETECT, "--method", "yolov4-tiny", "--cfg", str(micro_cfgs["rgb"]), "--input", "rgb",
                               "--weights", str(tmp_path / "none.weights"), "--backend", "opencv", "--sample",
                               str(sample_path), *FAST])
     assert res.exit_code == 2 and "ldvrl-bench weights init --cfg" in res.output
@@ -194,14 +195,14 @@ def test_interleaved_rounds_pool_samples_per_config(sample_path, micro_cfgs, tmp
 def test_out_never_replaces_a_users_file_without_force(tmp_path, sample_path):
     mine = tmp_path / "mine.json"
     mine.write_text("mine")
-    res = runner.invoke(app, ["detect", "--method", "seg", "--sample", str(sample_path), "--out", str(mine), *FAST])
+    res = runner.invoke(app, [*DETECT, "--method", "seg", "--sample", str(sample_path), "--out", str(mine), *FAST])
     assert res.exit_code == 2 and f"--out {mine} exists; pass --force" in res.output and mine.read_text() == "mine"
-    res = runner.invoke(app, ["detect", "--method", "seg", "--sample", str(sample_path), "--out", str(mine), "--force",
+    res = runner.invoke(app, [*DETECT, "--method", "seg", "--sample", str(sample_path), "--out", str(mine), "--force",
                               *FAST])
     assert res.exit_code == 0 and json.loads(mine.read_text())["method"] == "seg"
-    res = runner.invoke(app, ["detect", "--compare", "--out", str(tmp_path)])  # holds mine.json
+    res = runner.invoke(app, [*DETECT, "--compare", "--out", str(tmp_path)])  # holds mine.json
     assert res.exit_code == 2 and "already holds files; pass --force" in res.output
-    res = runner.invoke(app, ["detect", "--compare", "--out", str(mine)])
+    res = runner.invoke(app, [*DETECT, "--compare", "--out", str(mine)])
     assert res.exit_code == 2 and "is a file; name a folder" in res.output
 
 
@@ -213,6 +214,6 @@ def test_out_never_replaces_a_users_file_without_force(tmp_path, sample_path):
                               "(use --method yolov4-tiny or yolov4)"),
 ])
 def test_seg_refuses_settings_it_would_ignore(args, message):
-    res = runner.invoke(app, ["detect", "--method", "seg", *args])
+    res = runner.invoke(app, [*DETECT, "--method", "seg", *args])
     assert res.exit_code == 2
     assert res.output.strip() == message

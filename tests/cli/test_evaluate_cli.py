@@ -51,7 +51,7 @@ def test_a_large_request_says_how_many_episodes_it_runs(monkeypatch):
 
 
 def test_plot_skips_patterns_that_match_nothing(tmp_path):
-    from tests.agents.test_agent_evaluation import _fake_run
+    from tests.evaluation.test_evaluate import _fake_run
 
     _fake_run(tmp_path / "runs" / "dqn-s0", "dqn", 0, list(range(1, 30)))
     _fake_run(tmp_path / "runs" / "dqn-s1", "dqn", 1, list(range(2, 31)))

@@ -54,7 +54,7 @@ def test_evaluate_and_ldvrl_run_fly_the_same_yolo_to_the_same_outcomes(tmp_path,
     yolo = ["--detector", "yolov4-tiny", "--detector-input", "rgb", "--detector-seed", "0"]
     # ldvrl-run's sim flies the default world; evaluate flies a model in its training env unless told: the
     # shipped model trained with domain randomisation, so put the randomised axes back to the default world
-    from ldvrl_bench.agents.suite import REFERENCE_ENV
+    from ldvrl_bench.evaluation.suite import REFERENCE_ENV
 
     default_world = [a for k, v in REFERENCE_ENV.items() for a in ("--env-set", f"{k}={v}")]
     ev, ev_rec = _evaluate(tmp_path, "ev", "--run", "weights/dqn-depth-stack.pt", *default_world, *yolo)

@@ -12,12 +12,12 @@ import torch
 from cli_output import one_line_error
 from typer.testing import CliRunner
 
-from ldvrl_bench.agents import export as ex
 from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
-from ldvrl_bench.agents.model_io import save_model
 from ldvrl_bench.agents.networks import NetworkConfig
-from ldvrl_bench.agents.training import RunConfig
 from ldvrl_bench.cli import app
+from ldvrl_bench.models import export as ex
+from ldvrl_bench.runs.config import RunConfig
+from ldvrl_bench.runs.model_files import save_model
 from ldvrl_runtime.detectors.model_files import sidecar_path
 from ldvrl_runtime.fileio import write_json_atomic
 from ldvrl_runtime.frames import FrameSpec
@@ -113,7 +113,8 @@ def test_ship_agent_ships_a_snapshot_of_the_run_and_finds_it_in_the_suite_by_its
     assert res.exit_code == 0, res.output
     assert (wd / "dqn-x.pt").read_bytes() == snap.read_bytes() != (run / "model.pt").read_bytes()
     side = json.loads((wd / "dqn-x.json").read_text())
-    assert side["source_model"] == str(snap) and side["evaluation"]["policy"] == str(snap)
+    # no machine path in shipped metadata: the run by its name, the snapshot inside it
+    assert side["source_model"] == "dqn-x/snapshots/model-000002.pt" and side["evaluation"]["policy"] == str(snap)
     other = tmp_path / "elsewhere.pt"
     other.write_bytes(snap.read_bytes())
     line = one_line_error(runner.invoke(app, ["ship-agent", "--run", str(run), "--model", str(other), "--name",
@@ -128,7 +129,7 @@ def test_ship_agent_without_a_suite_records_no_evaluation(tmp_path):
     res = runner.invoke(app, ["ship-agent", "--run", str(run), "--name", "dqn-x", "--weights-dir", str(wd)])
     assert res.exit_code == 0, res.output
     side = json.loads((wd / "dqn-x.json").read_text())
-    assert "evaluation" not in side and side["source_run"] == str(run)
+    assert "evaluation" not in side and side["source_run"] == "dqn-x" and side["source_model"] == "dqn-x/model.pt"
 
 
 def test_ship_agent_refuses_to_replace_without_force(tmp_path):
@@ -170,7 +171,7 @@ def test_ship_agent_bad_inputs_are_one_line_and_write_nothing(tmp_path, case):
 def test_ship_agent_ships_an_ensemble_without_a_run_and_keeps_its_sources(tmp_path):
     """A `weights ensemble` belongs to no one run: --model alone ships it, NAME.json names every member by
     its sha256 (derived_from) and keeps the file's own configs, and the suite result goes with it."""
-    from ldvrl_bench.agents.model_io import ensemble_models
+    from ldvrl_bench.models.derive import ensemble_models
 
     members = []
     for seed in (0, 1):
@@ -186,7 +187,7 @@ def test_ship_agent_ships_an_ensemble_without_a_run_and_keeps_its_sources(tmp_pa
     assert res.exit_code == 0, res.output
     assert (wd / "dqn-x.pt").read_bytes() == ens.read_bytes()
     side = json.loads((wd / "dqn-x.json").read_text())
-    assert side["source_run"] is None and side["source_model"] == str(ens) and side["summary"] is None
+    assert side["source_run"] is None and side["source_model"] == "ens.pt" and side["summary"] is None
     assert [m["sha256"] for m in side["derived_from"]["models"]] == [
         hashlib.sha256(m.read_bytes()).hexdigest() for m in members]
     assert [m["episode"] for m in side["derived_from"]["models"]] == [10, 11]

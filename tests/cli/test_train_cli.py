@@ -47,7 +47,7 @@ def test_train_resume_evaluate_plot(tmp_path):
     assert rec["kind"] == "evaluate" and len(rec["results"]["episodes"]) == 4 and "versions" in rec
 
     # a shipped model file (weights/NAME.pt) evaluates exactly like its run directory
-    from ldvrl_bench.agents.model_io import ship_model
+    from ldvrl_bench.models.ship import ship_model
 
     shipped = ship_model(out, tmp_path / "weights", "tiny")
     assert set(shipped) == {"tiny.pt", "tiny.json"}
@@ -175,7 +175,7 @@ def test_snapshots_keep_the_policy_every_n_episodes(tmp_path):
     res = runner.invoke(app, ["train", "--out", str(out), "--episodes", "5", "--checkpoint-every", "1",
                               "--snapshot-every", "2", *TINY])
     assert res.exit_code == 0, res.output
-    from ldvrl_bench.agents.model_io import load_model
+    from ldvrl_bench.runs.model_files import load_model
 
     snaps = sorted(p.name for p in (out / "snapshots").iterdir())
     assert snaps == ["model-000002.pt", "model-000004.pt"]  # not 5: the final checkpoint is no multiple of 2

@@ -180,9 +180,9 @@ def test_average_writes_the_mean_of_snapshots_and_refuses_to_overwrite(tmp_path)
     import torch
 
     from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
-    from ldvrl_bench.agents.model_io import load_model, save_model
     from ldvrl_bench.agents.networks import NetworkConfig
-    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_bench.runs.config import RunConfig
+    from ldvrl_bench.runs.model_files import load_model, save_model
     from ldvrl_runtime.frames import FrameSpec
 
     spec = FrameSpec(width=32, height=32, n_frames=2)
@@ -209,9 +209,9 @@ def test_ensemble_writes_the_mean_q_of_models_and_refuses_to_overwrite(tmp_path)
     import torch
 
     from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
-    from ldvrl_bench.agents.model_io import load_model, save_model
     from ldvrl_bench.agents.networks import NetworkConfig
-    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_bench.runs.config import RunConfig
+    from ldvrl_bench.runs.model_files import load_model, save_model
     from ldvrl_runtime.frames import FrameSpec
 
     spec = FrameSpec(width=32, height=32, n_frames=2)
@@ -243,9 +243,9 @@ def test_ensemble_writes_the_mean_q_of_models_and_refuses_to_overwrite(tmp_path)
 
 def test_mirror_symmetrise_writes_beside_the_model_and_refuses_to_overwrite(tmp_path):
     from ldvrl_bench.agents.dqn import DQNAgent, DQNConfig
-    from ldvrl_bench.agents.model_io import load_model, save_model
     from ldvrl_bench.agents.networks import NetworkConfig
-    from ldvrl_bench.agents.training import RunConfig
+    from ldvrl_bench.runs.config import RunConfig
+    from ldvrl_bench.runs.model_files import load_model, save_model
     from ldvrl_runtime.frames import FrameSpec
 
     spec = FrameSpec(width=32, height=32, n_frames=2)

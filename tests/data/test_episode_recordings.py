@@ -9,10 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from ldvrl_bench.agents.baselines import ServoPolicy
-from ldvrl_bench.agents.episodes import run_episode
 from ldvrl_bench.cli import app
 from ldvrl_bench.data.episodes import record_episodes
 from ldvrl_bench.sim import EnvConfig, TrackingEnv
+from ldvrl_bench.sim.episodes import run_episode
 from ldvrl_runtime.frames import quantize_depth
 from ldvrl_runtime.io import read_recording
 from ldvrl_runtime.seeds import eval_env_seed

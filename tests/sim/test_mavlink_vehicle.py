@@ -367,5 +367,5 @@ def test_the_vehicle_flies_a_set_point_only_in_offboard_and_only_from_the_table(
 def test_a_link_the_vehicle_cannot_open_is_one_error_naming_it():
     with pytest.raises(ValueError, match=r"'udpin:256\.1\.1\.1:14540': '256\.1\.1\.1' is not an IPv4 address"):
         SimVehicle("udpin:256.1.1.1:14540", ActionSpeeds())
-    with pytest.raises(ValueError, match=r"cannot open 'udpin:192\.0\.2\.1:14540'"):  # no such address here (TEST-NET-1)
+    with pytest.raises(ValueError, match=r"cannot open 'udpin:192\.0\.2\.1:14540'"):  # TEST-NET-1: not here
         SimVehicle("udpin:192.0.2.1:14540", ActionSpeeds())

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))  # the hand-made ONNX policies
 from policy_models import write_policy  # noqa: E402
 
-from ldvrl_bench.agents.episodes import ObservationPolicy, run_episode  # noqa: E402
 from ldvrl_bench.sim import EnvConfig, TrackingEnv  # noqa: E402
+from ldvrl_bench.sim.episodes import ObservationPolicy, run_episode  # noqa: E402
 from ldvrl_bench.sim.source import SimSource, make_sim_source  # noqa: E402
 from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand  # noqa: E402
 from ldvrl_runtime.cli import app  # noqa: E402

@@ -29,6 +29,7 @@ from cli_output import one_line_error  # noqa: E402  (tests/ is on sys.path via 
 from tiny_dataset import write_tiny_dataset  # noqa: E402
 
 runner = CliRunner()
+DETECT = ["bench", "detect"]  # the command under test
 HAS_ULTRALYTICS = importlib.util.find_spec("ultralytics") is not None
 
 
@@ -143,13 +144,13 @@ def test_detect_times_an_ultralytics_export_and_refuses_depth(tmp_path):
     from ultralytics_onnx import META, constant_model
 
     model = constant_model(tmp_path / "m.onnx", np.array([[[64.0], [48.0], [20.0], [10.0], [0.9]]]), META)
-    res = runner.invoke(app, ["detect", "--method", "yolo11n", "--input", "rgb", "--onnx", str(model), "--threads", "1",
+    res = runner.invoke(app, [*DETECT, "--method", "yolo11n", "--input", "rgb", "--onnx", str(model), "--threads", "1",
                               "--warmup", "1", "--min-runs", "3", "--min-time", "0", "--max-runs", "3", "--json"])
     assert res.exit_code == 0, res.output
     rec = json.loads(res.output)["results"]
     assert (rec["label"], rec["n"], rec["detector"]["family"]) == ("yolo11n/rgb/ort/128x96/t1", 3, "ultralytics")
     assert rec["detected_frames"] == rec["frames"]  # the constant box is inside every frame
-    bad = runner.invoke(app, ["detect", "--method", "yolo11n", "--backend", "opencv", "--input", "rgb"])
+    bad = runner.invoke(app, [*DETECT, "--method", "yolo11n", "--backend", "opencv", "--input", "rgb"])
     assert one_line_error(bad) == ("error: --backend opencv: --method yolo11n runs an Ultralytics ONNX on ort and "
                                    "reads rgb frames (pass --input rgb; --onnx FILE for another export)")
 

@@ -1,0 +1,1 @@
+"""Evaluation: evaluate, the generalisation suite and its reports, snapshot selection, seed pooling, plots."""

@@ -1,0 +1,1 @@
+"""Training: the loop shared by DQN and DDPG, checkpoints and resume, and the preset ablation."""
