@@ -36,12 +36,14 @@ else Hover, counted) and steps the env.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from ldvrl_runtime import __version__ as _runtime_version
 from ldvrl_runtime.actions import N_ACTIONS, Action, ActionSpeeds, VelocityCommand
 from ldvrl_runtime.io import mavlink_wire as wire
 
@@ -55,6 +57,33 @@ HOLD_MODES = ("AUTO.LOITER", "POSCTL")
 #: Modes whose request ends the episode, with the outcome the episode ends with.
 ENDING_MODES = {"AUTO.LAND": "landed", "AUTO.RTL": "returned"}
 OFFBOARD = "OFFBOARD"
+MAV_FRAME_LOCAL_NED = 1
+#: Velocity set-point masks the vehicle follows (bits: 1|2|4 ignore x, y, z; 8|16|32 ignore vx, vy, vz;
+#: 64|128|256 ignore afx, afy, afz; 512 force; 1024 ignore yaw; 2048 ignore yaw_rate): velocity + yaw rate
+#: (the sink's and MAVSDK's body-frame one), velocity + yaw (MAVSDK's NED one), velocity alone.
+VELOCITY_MASKS = {wire.VELOCITY_YAW_RATE_MASK: "yaw_rate", 1 | 2 | 4 | 64 | 128 | 256 | 2048: "yaw",
+                  1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048: "none"}
+#: The geodetic origin of the local NED frame (the world's origin, on the ground): PX4 SITL's default home
+#: (PX4_HOME_LAT, PX4_HOME_LON, PX4_HOME_ALT: Zurich), so tools that draw a map put the vehicle where they
+#: would put PX4 SITL's. Local -> geodetic is the flat-earth approximation (WGS-84 equatorial radius).
+GEODETIC_ORIGIN = (47.397742, 8.545594, 488.0)
+EARTH_RADIUS_M = 6378137.0
+#: The limits the vehicle applies to a set-point, named as PX4's parameters (PX4's defaults), read-only.
+VELOCITY_LIMITS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
+                   "MC_YAWRATE_MAX": 200.0, "MPC_YAWRAUTO_MAX": 45.0}
+#: Gain (1/s) of the yaw controller that turns an absolute NED yaw set-point into a yaw rate.
+YAW_GAIN = 1.0
+MAV_CMD_GET_HOME_POSITION = 410
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
+MAV_VTOL_STATE_MC, MAV_LANDED_STATE_IN_AIR = 3, 2
+#: AUTOPILOT_VERSION capabilities: COMMAND_INT (8), PARAM_ENCODE_BYTEWISE (16: int32 parameters travel as
+#: their bytes in the float field, as PX4 sends them), SET_POSITION_TARGET_LOCAL_NED (128). No missions, no FTP.
+AUTOPILOT_CAPABILITIES = 8 | 16 | 128
+MSG_IDS = {"HEARTBEAT": 0, "SYS_STATUS": 1, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "GLOBAL_POSITION_INT": 33,
+           "AUTOPILOT_VERSION": 148, "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245}
 
 
 def px4_mode_numbers(mode: str) -> tuple[int, int]:
@@ -94,6 +123,44 @@ def px4_mode_name(main: int, sub: int) -> str | None:
     return None if sub_name is None else f"AUTO.{sub_name}"
 
 
+def _version_numbers() -> list[int]:
+    """The runtime's version as numbers (AUTOPILOT_VERSION's flight_sw_version: this is not PX4's firmware)."""
+    return [int(p) for p in _runtime_version.split(".")[:3] if p.isdigit()]
+
+
+def local_to_geodetic(north: float, east: float, down: float) -> tuple[float, float, float]:
+    """(latitude deg, longitude deg, altitude m above mean sea level) of a local NED point (flat earth
+    around :data:`GEODETIC_ORIGIN`)."""
+    lat0, lon0, alt0 = GEODETIC_ORIGIN
+    lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    return lat, lon, alt0 - down
+
+
+def body_command(setpoint: Setpoint, yaw_ned: float) -> VelocityCommand:
+    """The body-frame command a set-point asks for when the vehicle's NED yaw is ``yaw_ned``, within the
+    :data:`VELOCITY_LIMITS`. A local-NED velocity is rotated into the body frame; an absolute yaw becomes a
+    yaw rate ``YAW_GAIN * (yaw error)`` capped at MPC_YAWRAUTO_MAX."""
+    if setpoint.velocity_ned is None:
+        fwd, right, up, yaw_right = setpoint.command
+    else:
+        vn, ve, vd = setpoint.velocity_ned
+        c, s = math.cos(yaw_ned), math.sin(yaw_ned)
+        fwd, right, up = vn * c + ve * s, -vn * s + ve * c, -vd
+        if setpoint.yaw_ned is not None:
+            err = math.atan2(math.sin(setpoint.yaw_ned - yaw_ned), math.cos(setpoint.yaw_ned - yaw_ned))
+            cap = math.radians(VELOCITY_LIMITS["MPC_YAWRAUTO_MAX"])
+            yaw_right = max(-cap, min(cap, YAW_GAIN * err))
+        else:
+            yaw_right = setpoint.command.yaw_right
+    xy = math.hypot(fwd, right)
+    if xy > VELOCITY_LIMITS["MPC_XY_VEL_MAX"]:
+        fwd, right = (v * VELOCITY_LIMITS["MPC_XY_VEL_MAX"] / xy for v in (fwd, right))
+    up = max(-VELOCITY_LIMITS["MPC_Z_VEL_MAX_DN"], min(VELOCITY_LIMITS["MPC_Z_VEL_MAX_UP"], up))
+    rate_cap = math.radians(VELOCITY_LIMITS["MC_YAWRATE_MAX"])
+    return VelocityCommand(fwd, right, up, max(-rate_cap, min(rate_cap, yaw_right)))
+
+
 def command_to_action(command: VelocityCommand, speeds: ActionSpeeds) -> int | None:
     """The action whose command equals ``command`` within :data:`TABLE_TOLERANCE` per axis, or None."""
     for a in range(N_ACTIONS):
@@ -127,48 +194,44 @@ def vehicle_endpoint(sink_connection: str) -> str:
 class ModeRules:
     """The autopilot's mode logic, on an explicit clock (seconds; :class:`SimVehicle` passes its monotonic one).
 
+    PX4's rule, from its source rather than the user guide's sentence: commander grants OFFBOARD when the
+    mode's requirement holds, and the offboard check (``HealthAndArmingChecks/checks/offboardCheck.cpp``)
+    sets that requirement as "a set-point arrived less than ``COM_OF_LOSS_T`` ago" (``now < last +
+    COM_OF_LOSS_T``, the velocity estimate valid); it does not measure a rate. So one set-point, then the
+    request (MAVSDK's offboard example) is granted; a request with no recent set-point is answered
+    ``TEMPORARILY_REJECTED``, as commander answers a denied transition. The same test, failing while in
+    OFFBOARD, is the offboard-loss failsafe: back to the hold mode (``COM_OBL_RC_ACT`` = Hold).
+
     Args:
         hold_mode: the mode it starts in and falls back to ("AUTO.LOITER" or "POSCTL").
         start_in_offboard: start in OFFBOARD (demos and tests that do not exercise mode changes; the
             offboard-loss rule applies from the first set-point on).
-        min_rate_hz: the stream counts as live while set-points are less than ``1 / min_rate_hz`` apart
-            (PX4: > 2 Hz).
-        warmup_s: how long the stream must have been live before OFFBOARD is accepted (0.5 s: one period of
-            a 2 Hz stream, the least that shows a rate above 2 Hz; the PX4 guide says "more than a second",
-            PX4's offboard check itself only asks for a recent set-point).
-        loss_s: OFFBOARD is left when no set-point arrived for this long (PX4's COM_OF_LOSS_T, 1 s).
+        loss_s: ``COM_OF_LOSS_T`` (PX4's default 1 s): a set-point counts as recent for this long.
     """
 
     def __init__(self, *, hold_mode: str = "AUTO.LOITER", start_in_offboard: bool = False,
-                 min_rate_hz: float = 2.0, warmup_s: float = 0.5, loss_s: float = 1.0) -> None:
+                 loss_s: float = 1.0) -> None:
         if hold_mode not in HOLD_MODES:
             raise ValueError(f"hold_mode must be one of {HOLD_MODES}, got {hold_mode!r}")
-        for name, v in (("min_rate_hz", min_rate_hz), ("warmup_s", warmup_s), ("loss_s", loss_s)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"ModeRules.{name} must be a positive number, got {v!r}")
-        self.hold_mode, self.min_rate_hz, self.warmup_s, self.loss_s = hold_mode, min_rate_hz, warmup_s, loss_s
+        if not (isinstance(loss_s, (int, float)) and math.isfinite(loss_s) and loss_s > 0):
+            raise ValueError(f"ModeRules.loss_s must be a positive number, got {loss_s!r}")
+        self.hold_mode, self.loss_s = hold_mode, float(loss_s)
         self.mode = OFFBOARD if start_in_offboard else hold_mode
         self._last_setpoint_s: float | None = None
-        self._live_since_s: float | None = None  # first set-point of the current run of < 1/min_rate gaps
         self.counts = {"offboard_entered": 0, "offboard_rejected": 0, "offboard_lost": 0, "mode_denied": 0}
 
     def setpoint(self, now: float) -> None:
         """An accepted set-point arrived at ``now``."""
-        if self._last_setpoint_s is None or now - self._last_setpoint_s >= 1.0 / self.min_rate_hz:
-            self._live_since_s = now  # a gap of 1/min_rate or more breaks the run: it starts again here
         self._last_setpoint_s = now
 
-    def live_for(self, now: float) -> float | None:
-        """How long the stream has been live at ``now`` (None: it is not: no set-point within 1/min_rate)."""
-        if self._last_setpoint_s is None or self._live_since_s is None or \
-                now - self._last_setpoint_s >= 1.0 / self.min_rate_hz:
-            return None
-        return now - self._live_since_s
+    def signal_recent(self, now: float) -> bool:
+        """PX4's offboard check: a set-point arrived and ``now < last + COM_OF_LOSS_T``."""
+        return self._last_setpoint_s is not None and now < self._last_setpoint_s + self.loss_s
 
     def update(self, now: float) -> bool:
         """Apply the offboard-loss rule at ``now``; True when it changed the mode."""
         # a vehicle started in OFFBOARD has no stream to lose until its first set-point
-        if self.mode == OFFBOARD and self._last_setpoint_s is not None and now - self._last_setpoint_s >= self.loss_s:
+        if self.mode == OFFBOARD and self._last_setpoint_s is not None and not self.signal_recent(now):
             self.mode = self.hold_mode
             self.counts["offboard_lost"] += 1
             return True
@@ -178,8 +241,7 @@ class ModeRules:
         """A DO_SET_MODE to ``mode`` (None: numbers that name no PX4 mode) -> the MAV_RESULT of its ack."""
         self.update(now)
         if mode == OFFBOARD:
-            live = self.live_for(now)
-            if live is None or live < self.warmup_s:
+            if not self.signal_recent(now):
                 self.counts["offboard_rejected"] += 1
                 return MAV_RESULT["TEMPORARILY_REJECTED"]
             if self.mode != OFFBOARD:
@@ -208,9 +270,8 @@ class VehicleConfig:
         heartbeat_hz: HEARTBEAT rate (1 Hz, as PX4).
         hold_mode: "AUTO.LOITER" or "POSCTL": where it starts and falls back to.
         start_in_offboard: start in OFFBOARD (demos and tests that do not exercise mode changes).
-        min_rate_hz: the set-point stream must be faster than this (PX4: 2 Hz).
-        offboard_warmup_s: live-stream time required before OFFBOARD is accepted (:class:`ModeRules`).
-        offboard_loss_s: COM_OF_LOSS_T: no set-point this long -> leave OFFBOARD for the hold mode.
+        offboard_loss_s: COM_OF_LOSS_T: a set-point is recent for this long; OFFBOARD needs a recent one and
+            is left for the hold mode without one (:class:`ModeRules`).
     """
 
     system_id: int = 1
@@ -219,8 +280,6 @@ class VehicleConfig:
     heartbeat_hz: float = 1.0
     hold_mode: str = "AUTO.LOITER"
     start_in_offboard: bool = False
-    min_rate_hz: float = 2.0
-    offboard_warmup_s: float = 0.5
     offboard_loss_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -236,7 +295,7 @@ class VehicleConfig:
 
     def rules(self) -> ModeRules:
         return ModeRules(hold_mode=self.hold_mode, start_in_offboard=self.start_in_offboard,
-                         min_rate_hz=self.min_rate_hz, warmup_s=self.offboard_warmup_s, loss_s=self.offboard_loss_s)
+                         loss_s=self.offboard_loss_s)
 
 
 @dataclass(frozen=True)
@@ -246,18 +305,24 @@ class Setpoint:
     Attributes:
         serial: 1, 2, ... in order of arrival (repeats of the same decision keep their first serial).
         time_boot_ms: the decision time it carries (the source's clock, ms).
-        command: its velocity, as the runtime's command.
+        command: its velocity, as the runtime's command (body frame; for a local-NED set-point, its
+            yaw rate alone, the velocity being in ``velocity_ned``).
         received_s: ``time.perf_counter()`` when the vehicle first received it.
+        velocity_ned: a ``MAV_FRAME_LOCAL_NED`` set-point's (north, east, down) velocity; None in the body frame.
+        yaw_ned: an absolute NED yaw (rad) the set-point asks for, or None (a yaw rate, or no yaw).
     """
 
     serial: int
     time_boot_ms: int
     command: VelocityCommand
     received_s: float
+    velocity_ned: tuple[float, float, float] | None = None
+    yaw_ned: float | None = None
 
 
 #: Counters of :attr:`SimVehicle.counts` (besides :attr:`ModeRules.counts`).
-VEHICLE_COUNTS = ("setpoints", "decisions", "ignored_frame", "ignored_mask", "ignored_target", "off_table",
+VEHICLE_COUNTS = ("setpoints", "setpoints_local_ned", "params_sent", "params_set", "decisions",
+                  "ignored_frame", "ignored_mask", "ignored_target", "off_table",
                   "hold_steps", "offboard_steps", "commands", "unsupported_commands", "land", "return",
                   "heartbeats_sent", "telemetry_sent", "peer_heartbeats")
 
@@ -299,11 +364,28 @@ class SimVehicle:
         self.mode_log: list[tuple[float, str]] = [(0.0, self.rules.mode)]
         self._cv = threading.Condition()
         self._decisions: deque[Setpoint] = deque(maxlen=256)
-        self._last_value: tuple[int, VelocityCommand] | None = None
+        self._last_value: tuple[Any, ...] | None = None
         self._latest: Setpoint | None = None
         self._end_request: str | None = None
         self._beat_now = False
         self._state = (0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)  # ms, NED pos, NED vel, yaw, yaw rate
+        #: (command, MAV_RESULT) of every command answered, in order (what a client asked and was told).
+        self.command_log: list[tuple[int, int]] = []
+        ids = MSG_IDS
+        self._senders = {ids["HEARTBEAT"]: self._send_heartbeat, ids["SYS_STATUS"]: self._send_sys_status,
+                         ids["ATTITUDE"]: self._send_attitude, ids["LOCAL_POSITION_NED"]: self._send_local_position,
+                         ids["GLOBAL_POSITION_INT"]: self._send_global_position,
+                         ids["AUTOPILOT_VERSION"]: self._send_autopilot_version,
+                         ids["HOME_POSITION"]: self._send_home_position,
+                         ids["EXTENDED_SYS_STATE"]: self._send_extended_sys_state}
+        tel = 1.0 / cfg.telemetry_hz
+        # what streams unasked, and how often (s); MAV_CMD_SET_MESSAGE_INTERVAL changes it per message
+        self._default_periods: dict[int, float | None] = {
+            ids["LOCAL_POSITION_NED"]: tel, ids["ATTITUDE"]: tel, ids["GLOBAL_POSITION_INT"]: tel,
+            ids["SYS_STATUS"]: 1.0, ids["EXTENDED_SYS_STATE"]: 1.0, ids["HOME_POSITION"]: 2.0}
+        self._periods = dict(self._default_periods)
+        self._next_send = dict.fromkeys(self._senders, time.monotonic())
+        self._requested: list[int] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-vehicle", daemon=True)
         self._thread.start()
@@ -367,12 +449,30 @@ class SimVehicle:
             return hover, "hold_mode"
         if setpoint is None:
             return hover, "no_setpoint"
-        action = command_to_action(setpoint.command, self.speeds)
+        action = None if setpoint.velocity_ned is not None else command_to_action(setpoint.command, self.speeds)
         if action is None:
             self.counts["off_table"] += 1
             return hover, "off_table"
         self.counts["offboard_steps"] += 1
         return action, "offboard"
+
+    def command_for(self, setpoint: Setpoint | None) -> tuple[VelocityCommand, str]:
+        """(the command the vehicle flies for ``setpoint``, why), any velocity (``sim serve``): "offboard"
+        (:func:`body_command` at the current yaw; one that equals an action-table command within
+        :data:`TABLE_TOLERANCE` flies that command exactly, as the wire is float32), "hold_mode" or
+        "no_setpoint" (zero velocity: the hold modes hover)."""
+        hover = self.speeds.command(int(Action.HOVER))
+        if self.mode != OFFBOARD:
+            self.counts["hold_steps"] += 1
+            return hover, "hold_mode"
+        if setpoint is None:
+            return hover, "no_setpoint"
+        with self._cv:
+            yaw_ned = self._state[3]
+        command = body_command(setpoint, yaw_ned)
+        action = command_to_action(command, self.speeds)
+        self.counts["offboard_steps"] += 1
+        return (command if action is None else self.speeds.command(action)), "offboard"
 
     def take_end_request(self) -> str | None:
         """"landed" / "returned" once after a land or return-to-launch request (the mode goes back to hold)."""
@@ -393,8 +493,14 @@ class SimVehicle:
 
     def describe(self) -> dict[str, Any]:
         with self._cv:
+            answered: dict[str, int] = {}
+            for _, result in self.command_log:
+                name = wire.MAV_RESULT_NAMES.get(result, str(result))
+                answered[name] = answered.get(name, 0) + 1
+            unsupported = sorted({c for c, r in self.command_log if r == MAV_RESULT["UNSUPPORTED"]})
             return {"connection": self.connection_string, "config": asdict(self.config), "mode": self.rules.mode,
-                    "counts": {**self.counts, **self.rules.counts},
+                    "counts": {**self.counts, **self.rules.counts}, "commands_answered": answered,
+                    "unsupported_command_ids": unsupported,
                     "mode_log": [{"t_s": round(t, 3), "mode": m} for t, m in self.mode_log]}
 
     def close(self) -> None:
@@ -421,9 +527,8 @@ class SimVehicle:
         self._beat_now = True
 
     def _run(self) -> None:
-        cfg = self.config
-        hb_period, tel_period = 1.0 / cfg.heartbeat_hz, 1.0 / cfg.telemetry_hz
-        next_hb = next_tel = time.monotonic()
+        hb_period = 1.0 / self.config.heartbeat_hz
+        next_hb = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             with self._cv:
@@ -432,10 +537,13 @@ class SimVehicle:
             if now >= next_hb or beat_now:
                 self._send_heartbeat()
                 next_hb = now + hb_period
-            if now >= next_tel:
-                self._send_telemetry()
-                next_tel = now + tel_period
-            msg = self._conn.recv_match(blocking=True, timeout=max(0.001, min(next_hb, next_tel, now + 0.05) - now))
+            for msg_id, period in list(self._periods.items()):
+                if period is not None and now >= self._next_send[msg_id]:
+                    self._senders[msg_id]()
+                    self._next_send[msg_id] = now + period
+            due = [t for m, t in self._next_send.items() if self._periods.get(m) is not None]
+            wake = min([next_hb, now + 0.05, *due])
+            msg = self._conn.recv_match(blocking=True, timeout=max(0.001, wake - now))
             if msg is not None:
                 self._handle(msg)
 
@@ -447,6 +555,8 @@ class SimVehicle:
             self._on_command(msg)
         elif kind == "HEARTBEAT":
             self.counts["peer_heartbeats"] += 1
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            self._on_param(msg)
 
     def _for_me(self, msg: Any) -> bool:
         return msg.target_system in (0, self.config.system_id) and \
@@ -457,21 +567,35 @@ class SimVehicle:
         if not self._for_me(msg):
             self.counts["ignored_target"] += 1
             return
-        if msg.coordinate_frame != wire.MAV_FRAME_BODY_NED:
+        if msg.coordinate_frame not in (wire.MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED):
             self.counts["ignored_frame"] += 1
             return
-        if msg.type_mask != wire.VELOCITY_YAW_RATE_MASK:
+        yaw_use = VELOCITY_MASKS.get(int(msg.type_mask))
+        used = [msg.vx, msg.vy, msg.vz] + ([msg.yaw_rate] if yaw_use == "yaw_rate" else []) + \
+            ([msg.yaw] if yaw_use == "yaw" else [])
+        if yaw_use is None or not all(math.isfinite(v) for v in used):
             self.counts["ignored_mask"] += 1
             return
-        value = (int(msg.time_boot_ms), wire.command_from_fields(msg.vx, msg.vy, msg.vz, msg.yaw_rate))
+        rate = float(msg.yaw_rate) if yaw_use == "yaw_rate" else 0.0
+        yaw = float(msg.yaw) if yaw_use == "yaw" else None
+        if msg.coordinate_frame == wire.MAV_FRAME_BODY_NED and yaw is None:
+            command, ned = wire.command_from_fields(msg.vx, msg.vy, msg.vz, rate), None
+        elif msg.coordinate_frame == wire.MAV_FRAME_BODY_NED:  # a body velocity with an absolute yaw: not PX4's
+            self.counts["ignored_mask"] += 1
+            return
+        else:
+            command, ned = VelocityCommand(0.0, 0.0, 0.0, rate), (float(msg.vx), float(msg.vy), float(msg.vz))
+        value = (int(msg.time_boot_ms), command, ned, yaw)
         with self._cv:
             self.counts["setpoints"] += 1
+            if ned is not None:
+                self.counts["setpoints_local_ned"] += 1
             self.rules.setpoint(time.monotonic())
             if value != self._last_value:
                 self._last_value = value
                 self.counts["decisions"] += 1
                 serial = self._decisions[-1].serial + 1 if self._decisions else 1
-                self._decisions.append(Setpoint(serial, value[0], value[1], received))
+                self._decisions.append(Setpoint(serial, value[0], command, received, ned, yaw))
             self._latest = self._decisions[-1]
             self._cv.notify_all()
 
@@ -497,11 +621,81 @@ class SimVehicle:
                 result = MAV_RESULT["ACCEPTED"]
             elif cmd == MAV_CMD_COMPONENT_ARM_DISARM:  # it flies armed; disarming in flight is refused
                 result = MAV_RESULT["ACCEPTED"] if round(float(msg.param1)) == 1 else MAV_RESULT["DENIED"]
+            elif cmd in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, MAV_CMD_GET_HOME_POSITION):
+                wanted = {MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: MSG_IDS["AUTOPILOT_VERSION"],
+                          MAV_CMD_GET_HOME_POSITION: MSG_IDS["HOME_POSITION"]}.get(cmd, round(float(msg.param1)))
+                result = MAV_RESULT["ACCEPTED"] if wanted in self._senders else MAV_RESULT["DENIED"]
+                if result == MAV_RESULT["ACCEPTED"]:
+                    self._requested.append(wanted)
+            elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = self._set_interval(round(float(msg.param1)), float(msg.param2))
             else:
                 self.counts["unsupported_commands"] += 1
                 result = MAV_RESULT["UNSUPPORTED"]
+            self.command_log.append((cmd, result))
             self._cv.notify_all()
         self._conn.mav.command_ack_send(cmd, result)
+        while self._requested:  # after the ack, as PX4 does
+            self._senders[self._requested.pop(0)]()
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> int:  # under self._cv
+        """MAV_CMD_SET_MESSAGE_INTERVAL: a streamed message's period (-1: stop, 0: its default)."""
+        if msg_id not in self._senders or msg_id == MSG_IDS["HEARTBEAT"] or not math.isfinite(interval_us):
+            return MAV_RESULT["DENIED"]
+        if interval_us == -1:
+            self._periods[msg_id] = None
+        elif interval_us == 0:
+            self._periods[msg_id] = self._default_periods.get(msg_id)
+        elif interval_us > 0:
+            self._periods[msg_id] = max(interval_us * 1e-6, 1.0 / 50.0)
+        else:
+            return MAV_RESULT["DENIED"]
+        self._next_send[msg_id] = time.monotonic()
+        return MAV_RESULT["ACCEPTED"]
+
+    # -- parameters -------------------------------------------------------------------------------------
+    def _param_table(self) -> list[tuple[str, float | int]]:
+        """The parameters, each one what the vehicle does (PX4's names and types: float or int32)."""
+        return [("COM_OF_LOSS_T", float(self.rules.loss_s)),
+                ("COM_OBL_RC_ACT", 5 if self.rules.hold_mode == "AUTO.LOITER" else 0),  # 5 Hold, 0 Position
+                ("MAV_SYS_ID", int(self.config.system_id)), ("MAV_TYPE", int(self._mav_type)),
+                *((name, float(v)) for name, v in VELOCITY_LIMITS.items())]
+
+    def _send_param(self, index: int) -> None:
+        table = self._param_table()
+        name, value = table[index]
+        if isinstance(value, int):  # PX4 sends int32 bytewise in the float field (PARAM_ENCODE_BYTEWISE)
+            wire_value, kind = struct.unpack("<f", struct.pack("<i", value))[0], MAV_PARAM_TYPE_INT32
+        else:
+            wire_value, kind = value, MAV_PARAM_TYPE_REAL32
+        self._conn.mav.param_value_send(name.encode(), wire_value, kind, len(table), index)
+        self.counts["params_sent"] += 1
+
+    def _on_param(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        names = [n for n, _ in self._param_table()]
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            for i in range(len(names)):
+                self._send_param(i)
+            return
+        pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        pid = pid.rstrip("\x00")
+        if kind == "PARAM_REQUEST_READ":
+            index = int(msg.param_index) if int(msg.param_index) >= 0 else (names.index(pid) if pid in names else -1)
+            if 0 <= index < len(names):
+                self._send_param(index)
+            return
+        if pid not in names:  # PARAM_SET of a parameter it does not have: PX4 stays silent too
+            return
+        # only COM_OF_LOSS_T changes what the vehicle does; the others are read-only (the value is echoed)
+        value = float(msg.param_value)
+        if pid == "COM_OF_LOSS_T" and math.isfinite(value) and 0 < value <= 60:
+            with self._cv:
+                self.rules.loss_s = value
+            self.counts["params_set"] += 1
+        self._send_param(names.index(pid))
 
     def _end(self, outcome: str) -> None:  # under self._cv
         self.counts["land" if outcome == "landed" else "return"] += 1
@@ -514,9 +708,42 @@ class SimVehicle:
                                       px4_custom_mode(mode), self._mav_state)
         self.counts["heartbeats_sent"] += 1
 
-    def _send_telemetry(self) -> None:
+    def _send_local_position(self) -> None:
         with self._cv:
-            ms, (x, y, z), (vx, vy, vz), yaw, yaw_rate = self._state
+            ms, (x, y, z), (vx, vy, vz), _, _ = self._state
         self._conn.mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
-        self._conn.mav.attitude_send(ms, 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
         self.counts["telemetry_sent"] += 1
+
+    def _send_attitude(self) -> None:
+        with self._cv:
+            ms, _, _, yaw, yaw_rate = self._state
+        self._conn.mav.attitude_send(ms, 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
+
+    def _send_global_position(self) -> None:
+        with self._cv:
+            ms, (x, y, z), (vx, vy, vz), yaw, _ = self._state
+        lat, lon, alt = local_to_geodetic(x, y, z)
+        hdg = round(math.degrees(yaw) * 100.0) % 36000
+        self._conn.mav.global_position_int_send(ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0),
+                                                round(-z * 1000.0), round(vx * 100), round(vy * 100),
+                                                round(vz * 100), hdg)
+
+    def _send_sys_status(self) -> None:
+        # the kinematic model's ground truth stands in for gyro, accelerometer, compass, barometer and GPS: all
+        # present, enabled, healthy; the battery is not modelled (voltage UINT16_MAX, current -1, remaining -1)
+        sensors = 1 | 2 | 4 | 8 | 32
+        self._conn.mav.sys_status_send(sensors, sensors, sensors, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    def _send_extended_sys_state(self) -> None:
+        self._conn.mav.extended_sys_state_send(MAV_VTOL_STATE_MC, MAV_LANDED_STATE_IN_AIR)
+
+    def _send_home_position(self) -> None:
+        lat, lon, alt = GEODETIC_ORIGIN
+        self._conn.mav.home_position_send(round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0), 0.0, 0.0, 0.0,
+                                          [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+    def _send_autopilot_version(self) -> None:
+        major, minor, patch = (int(p) for p in (_version_numbers() + [0, 0, 0])[:3])
+        version = (major << 24) | (minor << 16) | (patch << 8)  # FIRMWARE_VERSION_TYPE_DEV (0): not PX4's
+        self._conn.mav.autopilot_version_send(AUTOPILOT_CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                              0, 0, 0x4C44_5652_4C00_0000 | self.config.system_id)

@@ -14,8 +14,12 @@ import pytest
 from pymavlink import mavutil
 
 from ldvrl_bench.sim.mavlink_vehicle import (
+    GEODETIC_ORIGIN,
     ModeRules,
+    Setpoint,
     SimVehicle,
+    body_command,
+    local_to_geodetic,
     VehicleConfig,
     command_to_action,
     px4_base_mode,
@@ -88,36 +92,25 @@ def test_vehicle_endpoint_is_the_other_end_of_the_sinks_link():
 ACCEPTED, TEMPORARILY_REJECTED, DENIED = 0, 1, 2
 
 
-def test_offboard_is_refused_without_a_stream_and_accepted_after_half_a_second_above_2_hz():
-    r = ModeRules()
+def test_offboard_needs_one_set_point_less_than_com_of_loss_t_old_as_px4s_offboard_check():
+    r = ModeRules(loss_s=1.0)
     assert r.mode == "AUTO.LOITER"
     assert r.request("OFFBOARD", 0.0) == TEMPORARILY_REJECTED  # no set-point at all
-    for t in (10.0, 10.2, 10.4):  # 5 Hz
-        r.setpoint(t)
-    assert r.live_for(10.4) == pytest.approx(0.4)
-    assert r.request("OFFBOARD", 10.45) == TEMPORARILY_REJECTED  # live 0.45 s < 0.5 s
-    assert r.mode == "AUTO.LOITER"
-    r.setpoint(10.5)
-    assert r.request("OFFBOARD", 10.5) == ACCEPTED  # live exactly 0.5 s
+    r.setpoint(10.0)  # MAVSDK's example: one set-point, then start()
+    assert r.signal_recent(10.0) and r.request("OFFBOARD", 10.0) == ACCEPTED
     assert r.mode == "OFFBOARD"
-    assert r.counts == {"offboard_entered": 1, "offboard_rejected": 2, "offboard_lost": 0, "mode_denied": 0}
+    assert r.counts == {"offboard_entered": 1, "offboard_rejected": 1, "offboard_lost": 0, "mode_denied": 0}
 
 
-def test_a_stream_at_exactly_2_hz_is_not_above_2_hz():
-    r = ModeRules()
-    for t in (0.0, 0.5, 1.0, 1.5):  # gaps of exactly 0.5 s: each one restarts the run
-        r.setpoint(t)
-    assert r.live_for(1.5) == 0.0
-    assert r.request("OFFBOARD", 1.5) == TEMPORARILY_REJECTED
-
-
-def test_a_stream_that_stopped_half_a_second_ago_is_not_live():
-    r = ModeRules()
-    for t in (0.0, 0.2, 0.4, 0.6):
-        r.setpoint(t)
-    assert r.live_for(1.09) == pytest.approx(1.09)  # 0.49 s after the last one: still live
-    assert r.live_for(1.1) is None  # 0.5 s after it: a 2 Hz stream would have sent one
-    assert r.request("OFFBOARD", 1.1) == TEMPORARILY_REJECTED
+def test_a_set_point_is_recent_while_now_is_before_last_plus_com_of_loss_t():
+    r = ModeRules(loss_s=1.0)
+    r.setpoint(5.0)
+    assert r.signal_recent(5.999)
+    assert not r.signal_recent(6.0)  # PX4: now < last + COM_OF_LOSS_T, strictly
+    assert r.request("OFFBOARD", 6.0) == TEMPORARILY_REJECTED and r.mode == "AUTO.LOITER"
+    r2 = ModeRules(loss_s=0.3)
+    r2.setpoint(5.0)
+    assert r2.request("OFFBOARD", 5.31) == TEMPORARILY_REJECTED  # the parameter, not a constant
 
 
 def test_offboard_is_left_for_the_hold_mode_after_com_of_loss_t_without_a_set_point():
@@ -257,7 +250,7 @@ def test_offboard_needs_the_stream_first_and_is_lost_when_it_stops(link):
     companion.command(176, 1, 6, 0)  # DO_SET_MODE, custom, OFFBOARD
     assert companion.ack(176, t).result == 1  # TEMPORARILY_REJECTED: no stream yet
     companion.stream(True)  # 20 Hz
-    assert until(lambda: (vehicle.rules.live_for(time.monotonic()) or 0.0) >= 0.6)
+    assert until(lambda: vehicle.counts["setpoints"] >= 1)
     t = time.monotonic()
     companion.command(176, 1, 6, 0)
     assert companion.ack(176, t).result == 0
@@ -272,7 +265,7 @@ def test_offboard_needs_the_stream_first_and_is_lost_when_it_stops(link):
 
 def test_set_points_in_other_frames_masks_or_for_others_are_ignored_and_counted(link):
     vehicle, companion = link
-    companion.setpoint(100, 2.0, frame=FRAME_LOCAL_NED)
+    companion.setpoint(100, 2.0, frame=0)  # MAV_FRAME_GLOBAL: not a local frame
     companion.setpoint(200, 2.0, mask=0x0DF8)  # a position set-point's mask
     companion.setpoint(300, 2.0, target=(2, 1))  # another vehicle
     companion.setpoint(400, 2.0, target=(1, 2))  # another component
@@ -280,7 +273,7 @@ def test_set_points_in_other_frames_masks_or_for_others_are_ignored_and_counted(
     assert vehicle.counts["ignored_frame"] == 1 and vehicle.counts["ignored_mask"] == 1
     assert vehicle.counts["setpoints"] == 0 and vehicle.latest() is None
     assert vehicle.wait_answer(0, 0, 0.0) is None  # none of them answers anything
-    assert vehicle.rules.live_for(time.monotonic()) is None  # nor proves the companion alive
+    assert not vehicle.rules.signal_recent(time.monotonic())  # nor proves the companion alive
 
 
 def test_command_acks(link):
@@ -353,12 +346,12 @@ def test_the_answer_is_the_first_new_set_point_after_the_mark_with_the_decision_
 
 def test_the_vehicle_flies_a_set_point_only_in_offboard_and_only_from_the_table(link):
     vehicle, _ = link
-    sp_forward = type("S", (), {"command": VelocityCommand(2.0, 0.0, 0.0, 0.0)})()
+    sp_forward = Setpoint(1, 0, VelocityCommand(2.0, 0.0, 0.0, 0.0), 0.0)
     assert vehicle.action_for(sp_forward) == (int(Action.HOVER), "hold_mode")
     vehicle.rules.mode = "OFFBOARD"
     vehicle.rules.setpoint(time.monotonic() + 60)  # keep the loss rule away for this check
     assert vehicle.action_for(sp_forward) == (int(Action.MOVE_FORWARD), "offboard")
-    diagonal = type("S", (), {"command": VelocityCommand(1.0, 1.0, 0.0, 0.0)})()
+    diagonal = Setpoint(2, 0, VelocityCommand(1.0, 1.0, 0.0, 0.0), 0.0)
     assert vehicle.action_for(diagonal) == (int(Action.HOVER), "off_table")
     assert vehicle.action_for(None) == (int(Action.HOVER), "no_setpoint")
     assert (vehicle.counts["hold_steps"], vehicle.counts["offboard_steps"], vehicle.counts["off_table"]) == (1, 1, 1)
@@ -369,3 +362,108 @@ def test_a_link_the_vehicle_cannot_open_is_one_error_naming_it():
         SimVehicle("udpin:256.1.1.1:14540", ActionSpeeds())
     with pytest.raises(ValueError, match=r"cannot open 'udpin:192\.0\.2\.1:14540'"):  # TEST-NET-1: not here
         SimVehicle("udpin:192.0.2.1:14540", ActionSpeeds())
+
+
+# -- free flight (sim serve): any velocity, body or local NED -------------------------------------------------
+def test_body_command_rotates_a_local_ned_velocity_into_the_body_frame():
+    north = Setpoint(1, 0, VelocityCommand(0.0, 0.0, 0.0, 0.0), 0.0, velocity_ned=(1.0, 0.0, -0.5))
+    # heading north: north is forward; heading east (NED yaw +pi/2): north is to the left
+    assert body_command(north, 0.0) == VelocityCommand(1.0, 0.0, 0.5, 0.0)
+    f, r, u, w = body_command(north, math.pi / 2)
+    assert (f, r, u, w) == (pytest.approx(0.0, abs=1e-12), pytest.approx(-1.0), 0.5, 0.0)
+    # an absolute yaw: a rate of YAW_GAIN * error, capped at MPC_YAWRAUTO_MAX (45 deg/s)
+    turn = Setpoint(2, 0, VelocityCommand(0.0, 0.0, 0.0, 0.0), 0.0, velocity_ned=(0.0, 0.0, 0.0), yaw_ned=0.5)
+    assert body_command(turn, 0.2).yaw_right == pytest.approx(0.3)
+    assert body_command(turn, -1.0).yaw_right == pytest.approx(math.radians(45))
+    # limits: 12 m/s horizontal, 1.5 m/s down, 3 m/s up
+    fast = Setpoint(3, 0, VelocityCommand(30.0, 40.0, -9.0, 0.0), 0.0)
+    assert body_command(fast, 0.0) == VelocityCommand(pytest.approx(7.2), pytest.approx(9.6), -1.5, 0.0)
+
+
+def test_command_for_snaps_a_table_velocity_and_flies_any_other_as_given(link):
+    vehicle, _ = link
+    near_turn = Setpoint(1, 0, VelocityCommand(0.0, 0.0, 0.0, 0.78539819), 0.0)  # pi/4 in float32
+    assert vehicle.command_for(near_turn) == (VelocityCommand(0.0, 0.0, 0.0, 0.0), "hold_mode")
+    vehicle.rules.mode = "OFFBOARD"
+    vehicle.rules.setpoint(time.monotonic() + 60)
+    assert vehicle.command_for(near_turn) == (ActionSpeeds().command(int(Action.TURN_RIGHT)), "offboard")
+    slow = Setpoint(2, 0, VelocityCommand(0.7, -0.2, 0.1, 0.0), 0.0)
+    assert vehicle.command_for(slow) == (VelocityCommand(0.7, -0.2, 0.1, 0.0), "offboard")
+    assert vehicle.command_for(None)[1] == "no_setpoint"
+
+
+def test_local_ned_velocity_set_points_with_yaw_or_yaw_rate_are_taken(link):
+    vehicle, companion = link
+    companion.setpoint(10, 1.0, 0.5, -0.2, 0.3, frame=FRAME_LOCAL_NED)  # velocity + yaw rate
+    assert until(lambda: vehicle.counts["setpoints"] == 1)
+    sp = vehicle.latest()
+    assert sp.velocity_ned == (1.0, 0.5, pytest.approx(-0.2)) and sp.yaw_ned is None
+    assert sp.command.yaw_right == pytest.approx(0.3)
+    with companion._lock:  # MAVSDK's set_velocity_ned: velocity + absolute yaw (mask 2503)
+        companion.conn.mav.set_position_target_local_ned_send(20, 1, 1, FRAME_LOCAL_NED, 2503, 0, 0, 0,
+                                                              0.0, 2.0, 0.0, 0, 0, 0, 1.25, 0)
+    assert until(lambda: vehicle.counts["setpoints"] == 2)
+    assert vehicle.latest().velocity_ned == (0.0, 2.0, 0.0) and vehicle.latest().yaw_ned == 1.25
+    assert vehicle.counts["setpoints_local_ned"] == 2 and vehicle.counts["ignored_mask"] == 0
+
+
+def test_local_to_geodetic_is_the_documented_origin_plus_metres():
+    assert local_to_geodetic(0.0, 0.0, 0.0) == GEODETIC_ORIGIN
+    lat, lon, alt = local_to_geodetic(111.32, 0.0, -10.0)  # ~0.001 deg of latitude, 10 m up
+    assert lat == pytest.approx(GEODETIC_ORIGIN[0] + 0.001, abs=1e-6) and lon == GEODETIC_ORIGIN[1]
+    assert alt == GEODETIC_ORIGIN[2] + 10.0
+    _, lon2, _ = local_to_geodetic(0.0, 100.0, 0.0)
+    assert lon2 > GEODETIC_ORIGIN[1]  # east is +longitude
+
+
+def test_what_clients_ask_at_connection_is_answered(link):
+    vehicle, companion = link
+    # AUTOPILOT_VERSION (148), HOME_POSITION (242), SYS_STATUS (1), EXTENDED_SYS_STATE (245), GLOBAL_POSITION_INT
+    for msg_id, kind in ((148, "AUTOPILOT_VERSION"), (242, "HOME_POSITION"), (245, "EXTENDED_SYS_STATE")):
+        t = time.monotonic()
+        companion.command(512, msg_id)  # MAV_CMD_REQUEST_MESSAGE
+        assert companion.ack(512, t).result == 0
+        assert companion.wait(lambda m, k=kind: m.get_type() == k, since=t) is not None, kind
+    t = time.monotonic()
+    companion.command(512, 999)  # a message it does not have
+    assert companion.ack(512, t).result == 2  # DENIED
+    home = companion.wait(lambda m: m.get_type() == "HOME_POSITION")
+    assert (home.latitude, home.longitude, home.altitude) == (473977420, 85455940, 488000)
+    ver = companion.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+    assert ver.capabilities == 8 | 16 | 128
+    vehicle.publish_state(1.0, (10.0, -20.0, 5.0), 0.0, (0.0, 0.0, 0.0), 0.0)  # sim x, y, z up
+    gp = companion.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms == 1000)
+    lat, lon, alt = local_to_geodetic(10.0, 20.0, -5.0)  # NED: north 10, east 20, down -5
+    assert (gp.lat, gp.lon, gp.alt, gp.relative_alt) == (round(lat * 1e7), round(lon * 1e7), 493000, 5000)
+    st = companion.wait(lambda m: m.get_type() == "SYS_STATUS")
+    assert st.battery_remaining == -1 and st.onboard_control_sensors_health == 1 | 2 | 4 | 8 | 32
+    t = time.monotonic()
+    companion.command(511, 33, 1e6)  # SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT 1 Hz
+    assert companion.ack(511, t).result == 0
+    t = time.monotonic()
+    companion.command(511, 24, 1e6)  # GPS_RAW_INT: not streamed
+    assert companion.ack(511, t).result == 2
+    assert vehicle.describe()["unsupported_command_ids"] == []
+
+
+def test_parameters_are_listed_read_and_only_com_of_loss_t_is_set(link):
+    vehicle, companion = link
+    t = time.monotonic()
+    with companion._lock:
+        companion.conn.mav.param_request_list_send(1, 1)
+    assert until(lambda: len([m for tm, m in companion.messages if tm >= t and m.get_type() == "PARAM_VALUE"]) >= 9)
+    values = {m.param_id: m for tm, m in companion.messages if tm >= t and m.get_type() == "PARAM_VALUE"}
+    assert set(values) == {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MAV_SYS_ID", "MAV_TYPE", "MPC_XY_VEL_MAX",
+                           "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MC_YAWRATE_MAX", "MPC_YAWRAUTO_MAX"}
+    assert values["COM_OF_LOSS_T"].param_value == 1.0 and values["COM_OF_LOSS_T"].param_type == 9
+    # int32 bytewise in the float field, as PX4 (COM_OBL_RC_ACT 5 = Hold mode)
+    import struct
+    raw = values["COM_OBL_RC_ACT"]
+    assert raw.param_type == 6 and struct.unpack("<i", struct.pack("<f", raw.param_value))[0] == 5
+    t = time.monotonic()
+    with companion._lock:
+        companion.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.4, 9)
+        companion.conn.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", 99.0, 9)
+    echo = companion.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_XY_VEL_MAX", since=t)
+    assert echo.param_value == 12.0  # read-only: the value it applies
+    assert vehicle.rules.loss_s == pytest.approx(0.4) and vehicle.counts["params_set"] == 1
