@@ -111,7 +111,7 @@ class _ActionSink(Sink):
     def _write(self, command: VelocityCommand, timestamp_s: float, kind: str, action: int | None) -> None:
         if kind != "command":
             return
-        a = self._ids[command]
+        a = int(action) if action is not None else self._ids[command]
         self.actions.append(a)
         self.tee.bag.action(self.tee.stamp_ns(timestamp_s), a)
 

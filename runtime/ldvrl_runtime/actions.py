@@ -103,6 +103,90 @@ class ActionSpeeds:
         return table[Action(a)]
 
 
+#: The hard ceiling of every speed envelope: no ``--max-*`` value and no model file can lift it. A tracker flies
+#: within metres of a moving person and obstacles; 5 m/s horizontal is 2.5x the shipped table (and above the
+#: fastest target speed of the suite, 2.5 m/s), 2 m/s vertical is PX4's default climb limit (``MPC_Z_V_AUTO_UP``
+#: is 3 m/s; the slower descent limit of 1 m/s is not ours to enforce), 90 deg/s is twice the shipped turn rate.
+SPEED_CEILING = ActionSpeeds(horizontal_mps=5.0, vertical_mps=2.0, yaw_rate_dps=90.0)
+
+
+@dataclass(frozen=True)
+class SpeedEnvelope:
+    """The operator's limits on what a vehicle is commanded (``ldvrl-run --max-horizontal-mps`` ...).
+
+    The defaults are the shipped model's table (:class:`ActionSpeeds` defaults); no field may exceed
+    :data:`SPEED_CEILING`. A model whose table exceeds the ceiling is refused at load
+    (:meth:`check_model`); a command beyond the envelope is clamped by the sink (:meth:`clamp`) and counted.
+
+    Attributes:
+        max_horizontal_mps: the largest horizontal speed, the norm of (forward, right).
+        max_vertical_mps: the largest |up|.
+        max_yaw_rate_dps: the largest |yaw rate| in degrees per second.
+    """
+
+    max_horizontal_mps: float = ActionSpeeds.horizontal_mps
+    max_vertical_mps: float = ActionSpeeds.vertical_mps
+    max_yaw_rate_dps: float = ActionSpeeds.yaw_rate_dps
+
+    def __post_init__(self) -> None:
+        for name, limit in zip(_ENVELOPE_OPTIONS, _ceilings(), strict=True):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
+                                               and 0 < value <= limit):
+                raise ValueError(f"{_ENVELOPE_OPTIONS[name]} must be a number in (0, {limit:g}] (the hard "
+                                 f"ceiling), got {value!r}")
+
+    def check_model(self, speeds: ActionSpeeds, what: str) -> list[str]:
+        """Refuse a table beyond the hard ceiling; return what the envelope will clamp (empty: nothing).
+
+        Raises:
+            ValueError: a field of ``speeds`` exceeds :data:`SPEED_CEILING`, naming it, ``what`` (the
+                model file) and the ceiling.
+        """
+        clamped = []
+        for (field, option), limit in zip(_SPEED_OPTIONS.items(), _ceilings(), strict=True):
+            value = getattr(speeds, field)
+            if value > limit:
+                raise ValueError(f"{what}: its action table's {field} is {value:g}, beyond the hard ceiling "
+                                 f"{limit:g} that no {option} can lift; this model is not flown")
+            mine = getattr(self, _SPEED_TO_ENVELOPE[field])
+            if value > mine:
+                clamped.append(f"{field} {value:g} -> {option} {mine:g}")
+        return clamped
+
+    def clamp(self, command: VelocityCommand) -> VelocityCommand:
+        """``command`` within the envelope: horizontal velocity scaled to its limit, up and yaw rate clipped
+        (a component that is not a finite number becomes 0)."""
+        f, r, u, w = (float(x) if math.isfinite(x) else 0.0 for x in command)
+        h = math.hypot(f, r)
+        if h > self.max_horizontal_mps:
+            f, r = f * self.max_horizontal_mps / h, r * self.max_horizontal_mps / h
+        u = max(-self.max_vertical_mps, min(self.max_vertical_mps, u))
+        wmax = math.radians(self.max_yaw_rate_dps)
+        w = max(-wmax, min(wmax, w))
+        return VelocityCommand(f, r, u, w)
+
+    def contains(self, command: VelocityCommand) -> bool:
+        """Whether ``command`` is within the envelope (what :meth:`clamp` leaves unchanged)."""
+        return self.clamp(command) == command
+
+    def describe(self) -> dict[str, float]:
+        return asdict(self)
+
+
+#: Envelope field -> its ``ldvrl-run`` option.
+_ENVELOPE_OPTIONS = {"max_horizontal_mps": "--max-horizontal-mps", "max_vertical_mps": "--max-vertical-mps",
+                     "max_yaw_rate_dps": "--max-yaw-rate-dps"}
+#: ActionSpeeds field -> the option that limits it.
+_SPEED_OPTIONS = {"horizontal_mps": "--max-horizontal-mps", "vertical_mps": "--max-vertical-mps",
+                  "yaw_rate_dps": "--max-yaw-rate-dps"}
+_SPEED_TO_ENVELOPE = dict(zip(_SPEED_OPTIONS, _ENVELOPE_OPTIONS, strict=True))
+
+
+def _ceilings() -> tuple[float, float, float]:
+    return SPEED_CEILING.horizontal_mps, SPEED_CEILING.vertical_mps, SPEED_CEILING.yaw_rate_dps
+
+
 def validate_action(action: object) -> int:
     """Return ``action`` as a Python int, or raise a clear ValueError.
 

@@ -22,11 +22,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 import ldvrl_runtime
+from ldvrl_runtime.actions import SPEED_CEILING, ActionSpeeds, SpeedEnvelope
 from ldvrl_runtime.cli_errors import OneLineErrorsCommand
+from ldvrl_runtime.configs import check_threads
 from ldvrl_runtime.detectors.registry import DetectorOptions, detector_maker, get_detector, model_summary
+from ldvrl_runtime.errors import Interrupted, interruptible
+from ldvrl_runtime.fileio import check_outputs, output_lock
 from ldvrl_runtime.io import RecordedSource, make_sink, source_factory, source_names
 from ldvrl_runtime.io.dispatch import open_sensor_source
-from ldvrl_runtime.io.mavlink import LinkLost, sigterm_as_exit
+from ldvrl_runtime.io.mavlink import LinkLost
 from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
 from ldvrl_runtime.paths import shipped_or_given
 from ldvrl_runtime.pipeline import FaultPolicy, Tracker, serve
@@ -189,7 +193,19 @@ def run(
     frame_timeout_action_after: float = typer.Option(2.0, help="Seconds of frame-timeout Hover before that action."),
     lost_hover_after: int | None = typer.Option(None, min=1, help="Hover from the N-th consecutive decision without "
                                                 "a target box [default: off; 1 with --sink mavlink]."),
-    threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads (policy and ORT detectors)."),
+    max_horizontal_mps: float = typer.Option(
+        ActionSpeeds.horizontal_mps, help="Speed envelope: the largest horizontal speed any sink sends, m/s (at most "
+        f"{SPEED_CEILING.horizontal_mps:g}, the hard ceiling; a model beyond the ceiling is refused, one beyond this "
+        "is clamped and counted).", rich_help_panel="Speed envelope"),
+    max_vertical_mps: float = typer.Option(
+        ActionSpeeds.vertical_mps, help=f"The largest |vertical speed|, m/s (at most {SPEED_CEILING.vertical_mps:g}).",
+        rich_help_panel="Speed envelope"),
+    max_yaw_rate_dps: float = typer.Option(
+        ActionSpeeds.yaw_rate_dps, help=f"The largest |yaw rate|, deg/s (at most {SPEED_CEILING.yaw_rate_dps:g}).",
+        rich_help_panel="Speed envelope"),
+    threads: int = typer.Option(1, min=1, help="ONNX Runtime intra-op threads (policy and ORT detectors; at most "
+                                "4 per usable CPU)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out / --sink-out file."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     out: Path | None = typer.Option(None, help="Also write the result record (every episode) here (new file)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (stderr)."),
@@ -198,20 +214,42 @@ def run(
 ) -> None:
     """Fly an exported DQN: success rate with 95% CI, per-stage latency, frame faults (or replay agreement)."""
     seed_list = parse_seeds(seeds)
-    if out is not None and out.exists():
-        raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
-    mav_opts = _mavlink_options(sink, mavlink, mavlink_rate, mavlink_wait, request_mode, heartbeat_timeout,
-                                frame_timeout, frame_timeout_action, frame_timeout_action_after)
+    threads = check_threads(threads)
+    envelope = SpeedEnvelope(max_horizontal_mps, max_vertical_mps, max_yaw_rate_dps)
+    check_outputs([("--out", out, "file"), ("--sink-out", sink_out, "file")], force=force)
+    with interruptible(), contextlib.ExitStack() as locks:
+        for option, path in (("--out", out), ("--sink-out", sink_out)):
+            if path is not None:  # held for the run: a second ldvrl-run writing the same file is refused
+                locks.enter_context(output_lock(path, option))
+        if force and sink_out is not None:
+            sink_out.unlink(missing_ok=True)  # the jsonl sink streams into a new file
+        _run(model=model, detector=detector, detector_input=detector_input, detector_seed=detector_seed,
+             source=source, topics={"depth": depth_topic, "rgb": rgb_topic}, episodes=episodes, seed_list=seed_list,
+             sink=sink, sink_out=sink_out, envelope=envelope,
+             mav_opts=_mavlink_options(sink, mavlink, mavlink_rate, mavlink_wait, request_mode, heartbeat_timeout,
+                                       frame_timeout, frame_timeout_action, frame_timeout_action_after),
+             mavlink=mavlink, lost_hover_after=lost_hover_after, threads=threads, as_json=as_json, out=out,
+             progress=progress)
+
+
+def _run(*, model: Path, detector: str, detector_input: str | None, detector_seed: int | None, source: str,
+         topics: dict[str, str | None], episodes: int | None, seed_list: list[int], sink: str,
+         sink_out: Path | None, envelope: SpeedEnvelope, mav_opts: Any, mavlink: str, lost_hover_after: int | None,
+         threads: int, as_json: bool, out: Path | None, progress: bool) -> None:
+    """The run of ``ldvrl-run`` once its options are checked and its outputs locked."""
     if lost_hover_after is None and sink == "mavlink":
         lost_hover_after = 1  # the env's lost_after_steps: a vehicle does not fly on without its target
     model = shipped_or_given(model, "weights")
     policy = OnnxPolicy(model, intra_op_threads=threads)
+    clamped = envelope.check_model(policy.speeds, str(model))  # beyond the hard ceiling: refused here
+    if clamped:
+        typer.echo(f"ldvrl-run: the model's table is faster than the speed envelope; the sink clamps "
+                   f"({'; '.join(clamped)}) and counts each clamped command", err=True)
     make_detector, fixed_detector = detector_maker(detector, policy.spec, threads, detector_input, detector_seed)
     detector_model = model_summary(detector, DetectorOptions(
         input_kind=detector_input or policy.spec.input_kind, seed=detector_seed, threads=threads))
     src, outcomes_from = _open_source(source, policy, episodes, seed_list, detector=detector,
-                                      detector_input=detector_input,
-                                      topics={"depth": depth_topic, "rgb": rgb_topic},
+                                      detector_input=detector_input, topics=topics,
                                       mavlink=mavlink if sink == "mavlink" else None)
     tracker = Tracker(fixed_detector, policy, policy.spec, policy.speeds,
                       faults=FaultPolicy(lost_hover_after=lost_hover_after))
@@ -224,20 +262,27 @@ def run(
         if advance is not None:
             advance(rec)
 
-    with sigterm_as_exit():  # SIGTERM unwinds like Ctrl-C: the sink's close writes its final Hover
-        snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None, mavlink=mav_opts,
-                        speeds=policy.speeds)
-        try:
-            with bar_ctx, snk:
-                records = serve(src, tracker, snk, detector_for=make_detector, on_episode=on_episode)
-        except LinkLost as exc:
-            if out is not None:  # the result says so: the episodes that finished, the link's events
-                write_json_atomic(out, result_record("ldvrl-run", {
-                    "link_lost": str(exc), "episodes": len(finished), "per_episode": finished,
-                    "sink": snk.describe(), "faults": tracker.report()["faults"]}, config={"model": str(model),
-                    "source": source, "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None},
-                    seed=seed_list[0]))
-            raise
+    def partial(**why: Any) -> None:
+        """The record of a run that stopped early: the episodes that finished, the sink's counts and events."""
+        if out is not None:
+            write_json_atomic(out, result_record("ldvrl-run", {
+                **why, "episodes": len(finished), "per_episode": finished, "sink": snk.describe(),
+                "faults": tracker.report()["faults"]}, config={"model": str(model), "source": source, "sink": sink,
+                "mavlink": mav_opts.describe() if mav_opts else None, "envelope": envelope.describe()},
+                seed=seed_list[0]))
+
+    snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None, mavlink=mav_opts,
+                    speeds=policy.speeds, envelope=envelope)
+    try:
+        with bar_ctx, snk:  # SIGINT / SIGTERM unwind through here: the sink's close writes its final Hover
+            records = serve(src, tracker, snk, detector_for=make_detector, on_episode=on_episode)
+    except LinkLost as exc:
+        partial(link_lost=str(exc))
+        raise
+    except Interrupted as exc:
+        partial(interrupted=True, reason=exc.reason)
+        raise exc.with_message(f"{len(finished)} finished episode(s) " + (
+            f"written to {out} (interrupted: true)" if out is not None else "not written (no --out)")) from None
     summary = summarize(records, tracker.report(), outcomes_from=outcomes_from)
     if sink == "mavlink":
         summary["vehicle"] = snk.describe()["vehicle"]
@@ -245,7 +290,7 @@ def run(
     summary["rss_mb"] = round(rss_bytes() / 2**20, 1)
     summary["peak_rss_mb"] = round(max(peak_rss_bytes(), rss_bytes()) / 2**20, 1)
     config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
-              "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None,
+              "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None, "envelope": envelope.describe(),
               "lost_hover_after": lost_hover_after, "threads": threads,
               "detector_input": detector_input, "detector_seed": detector_seed,
               "detector_model": detector_model}

@@ -8,7 +8,8 @@ traceback:
   ValueError naming the bad value), or by the option parser itself (unknown option, ``min=``...).
 * exit code 1, failures: the work itself failed (:class:`CommandFailure`, ``OSError`` such as a full
   disk or a permission error, ``RuntimeError``).
-* 130: interrupted (Ctrl-C). A programming error (anything else) still shows its traceback: that is a
+* 130 / 143: interrupted (SIGINT / SIGTERM, :class:`~ldvrl_runtime.errors.Interrupted`): one line saying what
+  became of the finished work. A programming error (anything else) still shows its traceback: that is a
   bug to report, not a user error.
 
 Commands raise; the root Typer app is built with ``cls=OneLineErrorsGroup`` (or a single command
@@ -26,7 +27,8 @@ import typer
 from typer import _click
 from typer.core import TyperCommand, TyperGroup
 
-from ldvrl_runtime.errors import CommandFailure, UsageError
+from ldvrl_runtime.errors import CommandFailure, Interrupted, UsageError
+from ldvrl_runtime.fileio import disk_full_message, is_disk_full
 
 if TYPE_CHECKING:
     from typer._click.exceptions import UsageError as ClickUsageError
@@ -92,10 +94,17 @@ class _OneLineErrors:
         except typer.Abort:
             typer.echo("aborted", err=True)
             sys.exit(INTERRUPT_EXIT)
+        except Interrupted as e:
+            typer.echo(_one_line(str(e)), err=True)
+            sys.exit(e.code)
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             sys.exit(INTERRUPT_EXIT)
         except Exception as e:
+            if is_disk_full(e):
+                where = getattr(e, "filename", None) or "a file"
+                typer.echo(f"error: {disk_full_message(where)}", err=True)
+                sys.exit(USAGE_EXIT)
             code = exit_code_for(e)
             if code is None:
                 raise

@@ -11,6 +11,11 @@ configs): ``config_from_dict(cls, d)``
 ``check_value(cls, name, value)`` type-checks one value against a field's annotation before the
 config is built, so ``--set learning_rate=abc`` says "learning_rate must be a float, got 'abc'"
 instead of a comparison error from deep inside validation.
+
+The resource bounds of user values: ``check_threads`` (a thread count, at most
+:data:`THREADS_PER_CPU` per usable CPU) and ``check_range`` (a count whose memory or time grows with it,
+such as ``--n-boot`` or a replay ``buffer_size``): a value that would hang the machine or exhaust its
+memory is refused by name before any work.
 """
 
 from __future__ import annotations
@@ -21,7 +26,12 @@ import types
 import typing
 from typing import Any, TypeVar, Union
 
-__all__ = ["check_value", "config_from_dict", "config_to_dict"]
+from ldvrl_runtime.provenance import usable_cpus
+
+__all__ = ["THREADS_PER_CPU", "check_range", "check_threads", "check_value", "config_from_dict", "config_to_dict"]
+
+#: Most threads a ``--threads`` may ask for per usable CPU: more only adds contention (and thousands hang).
+THREADS_PER_CPU = 4
 
 T = TypeVar("T")
 
@@ -129,3 +139,20 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
             return value
         raise ValueError(f"{where} must be a string, got {value!r}")
     return value  # other annotations (protocols, callables): the dataclass validates them itself
+
+
+def check_threads(n: Any, option: str = "--threads", cpus: int | None = None) -> int:
+    """``n`` as an int in [1, THREADS_PER_CPU x usable CPUs]; ValueError naming ``option`` and the range."""
+    if cpus is None:
+        cpus = usable_cpus()
+    return check_range(n, option, 1, THREADS_PER_CPU * cpus, f"{THREADS_PER_CPU} per usable CPU, {cpus} here")
+
+
+def check_range(value: Any, option: str, low: int, high: int, why: str | None = None) -> int:
+    """``value`` as an int in [low, high]; ValueError naming ``option``, the value and the range (and why)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{option} must be an integer in [{low}, {high}], got {value!r}")
+    if not low <= int(value) <= high:
+        tail = f" ({why})" if why else ""
+        raise ValueError(f"{option} must be an integer in [{low:,}, {high:,}]{tail}, got {int(value):,}")
+    return int(value)

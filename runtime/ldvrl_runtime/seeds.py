@@ -32,10 +32,26 @@ def eval_env_seeds(seeds: Sequence[int], episodes: int) -> list[int]:
     return [eval_env_seed(int(s), i) for s in seeds for i in range(episodes)]
 
 
+#: Most seeds one ``--seeds`` may name: each is a set of episodes (evaluate flies 20 per seed); a range past this is
+#: a typo, and building it would exhaust memory before any episode ran.
+MAX_SEEDS = 10_000
+#: The largest seed: seeds index env seeds ``2 * (seed * SEED_STRIDE + episode) + 1``, kept below 2**63.
+MAX_SEED = 2**62 // SEED_STRIDE
+
+
 def parse_seeds(text: str, option: str = "--seeds") -> list[int]:
-    """"0,1,2" or "0-4" or "3" -> list of non-negative ints; ValueError naming ``option`` and the bad part."""
+    """"0,1,2" or "0-4" or "3" -> list of distinct non-negative ints, in the order written.
+
+    Raises:
+        ValueError: naming ``option`` and the bad part: not an integer, negative, an empty part ("1,,2"), a
+            reversed range, a seed named twice ("0-3,2": its episodes would count twice in a CI), more than
+            :data:`MAX_SEEDS` seeds, or a seed above :data:`MAX_SEED`.
+    """
     out: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) > 1 and not all(parts):
+        raise ValueError(f"{option} has an empty part in {text!r}: write seeds like 0,1,2 or 0-4")
+    for part in parts:
         if not part:
             continue
         try:
@@ -47,7 +63,18 @@ def parse_seeds(text: str, option: str = "--seeds") -> list[int]:
             raise ValueError(f"{option} must be integers like 0,1,2 or 0-4, got {text!r}") from None
         if b < a:
             raise ValueError(f"{option} range {part!r} is reversed: write it low-high, e.g. {b}-{a}")
-        out += list(range(a, b + 1))
-    if not out or min(out) < 0:
+        if a < 0:
+            break
+        if b > MAX_SEED:
+            raise ValueError(f"{option} seed {b} is too large: seeds go up to {MAX_SEED}, got {text!r}")
+        if len(out) + (b - a + 1) > MAX_SEEDS:
+            raise ValueError(f"{option} {text!r} names {len(out) + (b - a + 1):,} seeds; at most {MAX_SEEDS:,}")
+        out += range(a, b + 1)
+    if not out or min(out) < 0 or any(p.strip().startswith("-") for p in parts):
         raise ValueError(f"{option} must be non-negative integers like 0,1,2 or 0-4, got {text!r}")
+    seen: set[int] = set()
+    for s in out:
+        if s in seen:
+            raise ValueError(f"{option} names seed {s} twice in {text!r}: each seed once")
+        seen.add(s)
     return out

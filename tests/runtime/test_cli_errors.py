@@ -1,6 +1,7 @@
 """THE CLI error style: one line and exit 2 for a user error, 1 for a failure, a traceback for a bug."""
 
 import errno
+import signal
 from typing import Literal
 
 import pytest
@@ -14,6 +15,7 @@ from ldvrl_runtime.cli_errors import (
     UsageError,
     exit_code_for,
 )
+from ldvrl_runtime.errors import Interrupted
 
 runner = CliRunner()
 
@@ -47,7 +49,13 @@ def _app() -> typer.Typer:
         if kind == "failure":
             raise CommandFailure("export failed: onnx check")
         if kind == "os":
+            raise OSError(errno.EACCES, "Permission denied", "/data/ckpt")
+        if kind == "full":
             raise OSError(errno.ENOSPC, "No space left on device", "/data/ckpt")
+        if kind == "torch-full":  # torch.save's zip writer on a full disk
+            raise RuntimeError("[enforce fail at inline_container.cc:595] . unexpected pos 64 vs 0: file write failed")
+        if kind == "sigterm":
+            raise Interrupted(signal.SIGTERM, "wrote 3 finished episodes to r.json (interrupted: true)")
         if kind == "empty":
             raise ValueError()
         if kind == "interrupt":
@@ -82,7 +90,7 @@ def test_usage_error_is_exit_2():
 @pytest.mark.parametrize(("kind", "line"), [
     ("runtime", "error: training diverged at step 3"),
     ("failure", "error: export failed: onnx check"),
-    ("os", "error: [Errno 28] No space left on device: '/data/ckpt'"),
+    ("os", "error: [Errno 13] Permission denied: '/data/ckpt'"),
 ])
 def test_failures_are_one_line_and_exit_1(kind, line):
     res = runner.invoke(_app(), ["fail", "--kind", kind])
@@ -100,6 +108,20 @@ def test_interrupt_exits_130_without_a_traceback():
     res = runner.invoke(_app(), ["fail", "--kind", "interrupt"])
     assert res.exit_code == 130
     assert "Traceback" not in res.output and "error:" not in res.output
+
+
+@pytest.mark.parametrize("kind", ["full", "torch-full"])
+def test_a_full_disk_is_one_line_saying_so_and_exit_2(kind):
+    res = runner.invoke(_app(), ["fail", "--kind", kind])
+    assert res.exit_code == 2
+    where = "/data/ckpt" if kind == "full" else "a file"
+    assert _lines(res.output) == [f"error: disk full writing {where}: free some space and run it again"]
+
+
+def test_a_signal_exits_128_plus_its_number_with_what_became_of_the_work():
+    res = runner.invoke(_app(), ["fail", "--kind", "sigterm"])
+    assert res.exit_code == 143
+    assert _lines(res.output) == ["interrupted (SIGTERM): wrote 3 finished episodes to r.json (interrupted: true)"]
 
 
 def test_option_parser_errors_are_one_line_and_exit_2():

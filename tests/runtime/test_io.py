@@ -70,7 +70,7 @@ def test_null_sink_counts_and_refuses_after_close():
     sink.send(FWD, 0.0)
     sink.close()
     sink.close()  # idempotent: one failsafe
-    assert sink.counts == {"command": 1, "repeat": 0, "heartbeat": 0, "failsafe": 1}
+    assert sink.counts == {"command": 1, "repeat": 0, "heartbeat": 0, "failsafe": 1, "clamped": 0}
     with pytest.raises(RuntimeError, match="closed"):
         sink.send(FWD, 1.0)
 

@@ -41,3 +41,24 @@ def test_parse_seeds_errors_name_the_text(text, message):
     with pytest.raises(ValueError) as e:
         parse_seeds(text)
     assert str(e.value) == message
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("0-3,2", "--seeds names seed 2 twice in '0-3,2': each seed once"),
+    ("4,4", "--seeds names seed 4 twice in '4,4': each seed once"),
+    ("1,,2", "--seeds has an empty part in '1,,2': write seeds like 0,1,2 or 0-4"),
+    ("1,", "--seeds has an empty part in '1,': write seeds like 0,1,2 or 0-4"),
+    ("0-10000", "--seeds '0-10000' names 10,001 seeds; at most 10,000"),
+    ("0-99999999999999", "--seeds seed 99999999999999 is too large: seeds go up to 4611672183410, "
+                         "got '0-99999999999999'"),
+])
+def test_duplicate_empty_and_unbounded_seeds_are_refused(text, message):
+    with pytest.raises(ValueError) as e:
+        parse_seeds(text)
+    assert str(e.value) == message
+
+
+def test_the_bounds_themselves_are_accepted():
+    assert len(parse_seeds("0-9999")) == 10_000  # exactly MAX_SEEDS
+    assert parse_seeds("4611672183410") == [4611672183410]  # exactly MAX_SEED
+    assert parse_seeds("5,3-4") == [5, 3, 4]  # the order written, not sorted

@@ -27,7 +27,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ldvrl_runtime.actions import Action, ActionSpeeds, VelocityCommand
+from ldvrl_runtime.actions import Action, ActionSpeeds, SpeedEnvelope, VelocityCommand
 
 #: The failsafe command: zero velocity (what Hover commands, whatever the speeds).
 HOVER_COMMAND = ActionSpeeds().command(int(Action.HOVER))
@@ -126,26 +126,34 @@ class Sink:
             of ``tick`` time (None: write only on ``send``).
         heartbeat_hz: call :meth:`heartbeat` this often on ``tick`` (None: never).
         failsafe: the command written by ``close`` (Hover by default).
+        envelope: the operator's speed limits: a command beyond them is clamped into them before it is
+            written, and counted (``counts["clamped"]``). None: the default envelope (the shipped table's
+            speeds).
     """
 
     name = "sink"
 
     def __init__(self, *, rate_hz: float | None = None, heartbeat_hz: float | None = None,
-                 failsafe: VelocityCommand = HOVER_COMMAND) -> None:
+                 failsafe: VelocityCommand = HOVER_COMMAND, envelope: SpeedEnvelope | None = None) -> None:
         for nm, v in (("rate_hz", rate_hz), ("heartbeat_hz", heartbeat_hz)):
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{type(self).__name__} {nm} must be a positive number or None, got {v!r}")
         self.rate_hz, self.heartbeat_hz, self.failsafe = rate_hz, heartbeat_hz, failsafe
+        self.envelope = envelope if envelope is not None else SpeedEnvelope()
         self.last: VelocityCommand | None = None
         self._last_write_s: float | None = None
         self._last_heartbeat_s: float | None = None
-        self.counts = {"command": 0, "repeat": 0, "heartbeat": 0, "failsafe": 0}
+        self.counts = {"command": 0, "repeat": 0, "heartbeat": 0, "failsafe": 0, "clamped": 0}
         self.closed = False
 
     def send(self, command: VelocityCommand, timestamp_s: float, action: int | None = None) -> None:
         """Write a new command (``action``: the id it came from, for logs; None for failsafe Hovers)."""
         if self.closed:
             raise RuntimeError(f"{self.name} sink is closed")
+        within = self.envelope.clamp(command)
+        if within != command:
+            self.counts["clamped"] += 1
+            command = within
         self.last = command
         self._emit(command, timestamp_s, "command", action)
 
@@ -183,7 +191,8 @@ class Sink:
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "rate_hz": self.rate_hz, "heartbeat_hz": self.heartbeat_hz,
-                "failsafe": self.failsafe._asdict(), "counts": dict(self.counts)}
+                "failsafe": self.failsafe._asdict(), "envelope": self.envelope.describe(),
+                "counts": dict(self.counts)}
 
     def _emit(self, command: VelocityCommand, timestamp_s: float, kind: str, action: int | None) -> None:
         self.counts[kind] += 1

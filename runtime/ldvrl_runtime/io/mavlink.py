@@ -9,9 +9,10 @@ that owns the connection and, on the wall clock (``time.monotonic``):
   system status ACTIVE, component 191 MAV_COMP_ID_ONBOARD_COMPUTER, the vehicle's system id);
 * sends the *current* set-point every ``1 / rate_hz`` seconds (conventions in
   :mod:`ldvrl_runtime.io.mavlink_wire`). ``send`` only replaces the current set-point: whatever the
-  tracker does, two set-points never leave less than one period apart (at most ``rate_hz`` a second),
-  and a command that is not one of the action table's commands for the policy's speeds is replaced by
-  Hover and counted (``refused``);
+  tracker does, two set-points never leave less than one period apart (at most ``rate_hz`` a second);
+  a command that is not one of the action table's commands for the policy's speeds is replaced by
+  Hover and counted (``refused``), and one beyond the operator's speed envelope is clamped into it
+  and counted (``clamped``);
 * **frame timeout**: no ``tick`` (a camera frame) for ``frame_timeout_s`` -> the thread itself switches
   the set-point to Hover (it does not depend on the source loop, which is what stalled); after
   ``frame_timeout_action_after_s`` more seconds, ``land`` or ``return`` sends MAV_CMD_NAV_LAND /
@@ -36,14 +37,12 @@ import logging
 import math
 import os
 import select
-import signal
 import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
-from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds, VelocityCommand
-from ldvrl_runtime.errors import CommandFailure
+from ldvrl_runtime.actions import N_ACTIONS, ActionSpeeds, SpeedEnvelope, VelocityCommand
+from ldvrl_runtime.errors import CommandFailure, interruptible
 from ldvrl_runtime.io import mavlink_wire as wire
 from ldvrl_runtime.io.base import HOVER_COMMAND, Sink
 
@@ -66,25 +65,9 @@ def _mavutil() -> Any:
     return mavutil
 
 
-@contextlib.contextmanager
-def sigterm_as_exit() -> Iterator[None]:
-    """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread, so ``with sink:`` closes.
-
-    Python's default SIGTERM kills the process without unwinding: no final zero set-point would
-    leave. Outside the main thread (where handlers cannot be installed) this does nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def _raise(signum: int, _frame: Any) -> None:
-        raise SystemExit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, _raise)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+#: Within the block SIGINT and SIGTERM raise :class:`~ldvrl_runtime.errors.Interrupted` (exit 130 / 143), so
+#: ``with sink:`` closes and the final zero set-point leaves.
+sigterm_as_exit = interruptible
 
 
 #: Seconds of set-point streaming before a mode request: PX4's guide asks for the stream "for more than a second"
@@ -99,6 +82,8 @@ class MavlinkSink(Sink):
     Args:
         options: the link's settings (:class:`~ldvrl_runtime.io.mavlink_wire.MavlinkOptions`).
         speeds: the policy's action speeds: the only commands that may leave are their eight.
+        envelope: the operator's speed limits (:class:`~ldvrl_runtime.actions.SpeedEnvelope`; default: the
+            shipped table's speeds): every command is clamped into it before it leaves.
 
     Raises:
         ValueError: pymavlink is missing, or a mode request does not fit the vehicle's autopilot.
@@ -108,8 +93,10 @@ class MavlinkSink(Sink):
 
     name = "mavlink"
 
-    def __init__(self, options: wire.MavlinkOptions, speeds: ActionSpeeds) -> None:
-        super().__init__()  # no tick-driven repeats or heartbeat: the thread streams on the wall clock
+    def __init__(self, options: wire.MavlinkOptions, speeds: ActionSpeeds,
+                 envelope: SpeedEnvelope | None = None) -> None:
+        # no tick-driven repeats or heartbeat: the thread streams on the wall clock
+        super().__init__(envelope=envelope)
         mavutil = _mavutil()
         self.options, self.speeds = options, speeds
         self.period_s = 1.0 / options.rate_hz
@@ -159,8 +146,16 @@ class MavlinkSink(Sink):
 
     # -- the tracker's side ---------------------------------------------------------------------------
     def send(self, command: VelocityCommand, timestamp_s: float, action: int | None = None) -> None:
-        """Replace the current set-point (it leaves at the next slot of the stream)."""
+        """Replace the current set-point (it leaves at the next slot of the stream).
+
+        A command that is not one of the table's becomes Hover (``refused``); one of the table's beyond the
+        envelope is clamped into it (``clamped``, by :meth:`Sink.send`).
+        """
         self._raise_if_lost()
+        if command not in self._allowed:
+            with self._lock:
+                self.counts["refused"] += 1
+            command = HOVER_COMMAND
         super().send(command, timestamp_s, action)
 
     def tick(self, timestamp_s: float) -> None:
@@ -187,9 +182,6 @@ class MavlinkSink(Sink):
 
     def _write(self, command: VelocityCommand, timestamp_s: float, kind: str, action: int | None) -> None:
         with self._lock:
-            if kind == "command" and command not in self._allowed:
-                self.counts["refused"] += 1
-                command = HOVER_COMMAND
             if kind == "command" and self._timeout_state == "action":
                 self.counts["held_after_action"] += 1
                 command = HOVER_COMMAND

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 
-from ldvrl_runtime.actions import ACTION_NAMES, VelocityCommand
+from ldvrl_runtime.actions import ACTION_NAMES, SpeedEnvelope, VelocityCommand
 from ldvrl_runtime.io.base import Sink
 from ldvrl_runtime.io.mavlink import MavlinkSink
 
@@ -108,7 +108,7 @@ SINKS = ("print", "jsonl", "null", "mavlink")
 
 
 def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: IO[str] | None = None,
-              mavlink: Any = None, speeds: Any = None) -> Sink:
+              mavlink: Any = None, speeds: Any = None, envelope: SpeedEnvelope | None = None) -> Sink:
     """A sink by name.
 
     Args:
@@ -118,6 +118,7 @@ def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: I
         mavlink: the mavlink sink's :class:`~ldvrl_runtime.io.mavlink_wire.MavlinkOptions` (required for it).
         speeds: the policy's :class:`~ldvrl_runtime.actions.ActionSpeeds` (the mavlink sink sends only
             their commands).
+        envelope: the operator's speed limits every sink clamps commands into (default: the shipped table's).
 
     Raises:
         ValueError: unknown name, or ``out`` / ``mavlink`` missing or superfluous.
@@ -129,11 +130,11 @@ def make_sink(name: str, *, out: str | os.PathLike[str] | None = None, stream: I
             raise ValueError("the mavlink sink needs its options and the policy's speeds")
         if out is not None:
             raise ValueError("--sink-out is only for the jsonl sink, not 'mavlink'")
-        return MavlinkSink(mavlink, speeds)
+        return MavlinkSink(mavlink, speeds, envelope)
     if name == "jsonl":
         if out is None:
             raise ValueError("the jsonl sink needs a file: add --sink-out commands.jsonl")
-        return JsonLinesSink(out)
+        return JsonLinesSink(out, envelope=envelope)
     if out is not None:
         raise ValueError(f"--sink-out is only for the jsonl sink, not {name!r}")
-    return PrintSink(stream) if name == "print" else NullSink()
+    return PrintSink(stream, envelope=envelope) if name == "print" else NullSink(envelope=envelope)
