@@ -5,6 +5,7 @@ docs/detectors.md "Closed loop with YOLO") and adds the detector's statistics to
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ldvrl_runtime.configs import check_threads
+from ldvrl_runtime.errors import Interrupted, interruptible
+from ldvrl_runtime.fileio import check_new_file, output_lock
 from ldvrl_runtime.seeds import parse_seeds
+from ldvrl_runtime.stats import MAX_N_BOOT
 
 #: Requests with more episodes than this in total say how many they will run before starting.
 ANNOUNCE_EPISODES = 1_000
@@ -38,7 +43,9 @@ def evaluate(
                                              "already informed)."),
     condition: list[str] = typer.Option([], "--condition", help="With --suite: fly only this condition "
                                         "(repeatable, e.g. as-trained; default: all of the suite's)."),
-    n_boot: int = typer.Option(10_000, min=100, help="Bootstrap resamples for the 95% CIs."),
+    n_boot: int = typer.Option(10_000, min=100, max=MAX_N_BOOT, help="Bootstrap resamples for the 95% CIs."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file (not with --suite: its "
+                               "folder is resumed)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     detector: str | None = typer.Option(None, help="Fly a runtime detector's box instead of the env's segmentation "
                                         "box: seg, yolov4-tiny or yolov4 (the shipped trained model when there is "
@@ -60,17 +67,20 @@ def evaluate(
                                          rich_help_panel="Detector"),
 ) -> None:
     """Success rate, mean length and return, collisions, target losses, each with a 95% bootstrap CI."""
-    from ldvrl_bench.evaluation.evaluate import METRICS
     from ldvrl_bench.evaluation.evaluate import evaluate as run_eval
+    from ldvrl_bench.evaluation.evaluate import summarize
     from ldvrl_bench.runs.config import parse_assignments
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     overrides = parse_assignments(env_set, "--env-set")
+    detector_threads = check_threads(detector_threads, "--detector-threads")
     det_options = _detector_options(detector, detector_input, detector_backend, detector_onnx, detector_cfg,
                                     detector_weights, detector_seed, detector_threads)
     if suite is not None:
         if detector is not None:
             raise ValueError("--detector does not apply with --suite: a suite condition names its own wrappers")
+        if force:
+            raise ValueError("--force does not apply with --suite: its --out folder is resumed, never replaced")
         _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json,
                    condition or None)
         return
@@ -84,16 +94,40 @@ def evaluate(
     if total > ANNOUNCE_EPISODES:
         typer.echo(f"evaluate: running {total:,} episodes ({episodes} per source and seed, {len(seed_list)} "
                    f"seed(s)); Ctrl-C to stop", err=True)
+    if out is not None:
+        check_new_file(out, force=force)
     collected: list[Any] = []
     wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()
     if detector is not None:
         wrappers = (("detector_box", {"detector": detector, "on_episode": collected.append, **det_options}),)
-    res = run_eval([str(r) for r in run], policy, episodes=episodes, seeds=seed_list, env=env,
-                   n_boot=n_boot, progress=progress and not as_json, env_overrides=overrides, wrappers=wrappers)
     config: dict[str, Any] = {"runs": [str(r) for r in run], "policy": policy, "episodes": episodes, "seeds": seed_list,
               "env": env, "n_boot": n_boot, "env_overrides": overrides}
     if detector is not None:
-        config["detector"] = {"name": detector, **{k: v for k, v in det_options.items()}}
+        config["detector"] = {"name": detector, **dict(det_options)}
+    finished: list[dict[str, Any]] = []
+    with interruptible(), output_lock(out) if out is not None else contextlib.nullcontext():
+        try:
+            res = run_eval([str(r) for r in run], policy, episodes=episodes, seeds=seed_list, env=env,
+                           n_boot=n_boot, progress=progress and not as_json, env_overrides=overrides,
+                           wrappers=wrappers, on_episode=finished.append)
+        except Interrupted as exc:
+            if out is not None:
+                write_json_atomic(out, result_record("evaluate", {
+                    "interrupted": True, "reason": exc.reason, "episodes": finished,
+                    "pooled": summarize(finished, n_boot=n_boot) if finished else None}, config=config,
+                    seed=seed_list[0]))
+            raise exc.with_message(f"{len(finished)} finished episode(s) " + (
+                f"written to {out} (interrupted: true)" if out is not None else "not written (no --out)")) from None
+        _report(res, config, collected, detector, out, as_json, seed_list, policy)
+
+
+def _report(res: dict[str, Any], config: dict[str, Any], collected: list[Any], detector: str | None,
+            out: Path | None, as_json: bool, seed_list: list[int], policy: str | None) -> None:
+    """The finished evaluation: the detector's statistics, the record, the tables."""
+    from ldvrl_bench.evaluation.evaluate import METRICS
+    from ldvrl_runtime.provenance import result_record, write_json_atomic
+
+    if detector is not None:
         _attach_detector_stats(res, collected)
         config["detector"]["model"] = res["pooled"]["detector"]["model"]
         typer.echo(f"detector: {res['pooled']['detector']['model']}", err=True)
@@ -192,7 +226,7 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
     from ldvrl_bench.evaluation.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
     from ldvrl_bench.runs.config import apply_env_overrides
     from ldvrl_bench.runs.rundir import model_file_of
-    from ldvrl_runtime.provenance import result_record
+    from ldvrl_runtime.provenance import result_record, write_json_atomic
 
     conditions, default_episodes = suite_conditions(suite)
     if only is not None:
@@ -214,18 +248,41 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
     if out is not None:
         if out.exists() and not out.is_dir():
             raise ValueError(f"--out {out} is a file: with --suite it names a folder for the suite's files")
-        if out.is_dir() and any(out.iterdir()) and not (out / "cells").is_dir():
+        if out.is_dir() and any(out.iterdir()) and not ((out / "cells").is_dir()
+                                                        or (out / "interrupted.json").is_file()):
             raise ValueError(f"--out {out} is a non-empty folder that holds no suite cells: choose a new folder")
     n_ep = episodes or default_episodes
     n_cells = (len(run) + (1 if policy else 0)) * len(conditions)
     typer.echo(f"evaluate --suite {suite}: {n_cells} cells x {n_ep} episodes ({split} seeds "
                f"{list(SEED_SETS[split])}); Ctrl-C to stop{', rerun to resume' if out else ''}", err=True)
-    res = run_suite(suite, runs=[str(r) for r in run], policies=[policy] if policy else [], episodes=n_ep,
-                    split=split, env=env, env_overrides=overrides, n_boot=n_boot,
-                    out_dir=out, log=None, conditions=only)
     config: dict[str, Any] = {"suite": suite, "runs": [str(r) for r in run], "policy": policy, "episodes": n_ep,
                               "split": split, "seeds": list(SEED_SETS[split]), "env": env,
                               "env_overrides": overrides, "n_boot": n_boot, "conditions": only}
+    in_flight: list[dict[str, Any]] = []
+
+    def on_episode(rec: dict[str, Any]) -> None:
+        if in_flight and (in_flight[-1]["source"], in_flight[-1]["condition"]) != (rec["source"], rec["condition"]):
+            in_flight.clear()  # the cell before is finished and kept in cells/
+        in_flight.append(rec)
+
+    with interruptible(), output_lock(out) if out is not None else contextlib.nullcontext():
+        try:
+            res = run_suite(suite, runs=[str(r) for r in run], policies=[policy] if policy else [], episodes=n_ep,
+                            split=split, env=env, env_overrides=overrides, n_boot=n_boot,
+                            out_dir=out, log=None, conditions=only, on_episode=on_episode)
+        except Interrupted as exc:
+            if out is None:
+                raise exc.with_message(f"{len(in_flight)} episode(s) of the cell in flight not written "
+                                       f"(no --out)") from None
+            partial = out / "interrupted.json"
+            write_json_atomic(partial, result_record("evaluate-suite", {
+                "interrupted": True, "reason": exc.reason, "episodes": in_flight}, config=config,
+                seed=SEED_SETS[split][0]))
+            raise exc.with_message(f"finished cells kept in {out / 'cells'}, the {len(in_flight)} finished "
+                                   f"episode(s) of the cell in flight written to {partial} (interrupted: true); "
+                                   f"rerun to resume") from None
+    if out is not None:  # a finished suite leaves no record of an earlier interruption
+        (out / "interrupted.json").unlink(missing_ok=True)
     record = result_record("evaluate-suite", res, config=config, seed=SEED_SETS[split][0])
     if out is not None:
         for p in write_report(res, out, record):

@@ -102,7 +102,8 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
              seeds: Sequence[int] = (0,), env: str = "uav", env_kwargs: dict[str, Any] | None = None,
              input_kind: str = "depth", n_boot: int = 10_000, progress: bool = False,
              policies: Sequence[tuple[str, Policy, FrameSpec]] = (),
-             env_overrides: dict[str, Any] | None = None, wrappers: Wrappers = ()) -> dict[str, Any]:
+             env_overrides: dict[str, Any] | None = None, wrappers: Wrappers = (),
+             on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Evaluate trained runs (greedy) or a baseline on held-out episodes.
 
     Args:
@@ -122,6 +123,7 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
         env_overrides: ``EnvConfig`` fields set on top of every source's env config (a run's own, or
             ``env_kwargs``), type-checked (``apply_env_overrides``).
         wrappers: sensor wrappers around every source's env (``sim.wrappers.wrap``).
+        on_episode: called with each episode's record as it finishes (what an interrupted evaluation keeps).
 
     Returns:
         {"pooled": summary over every episode, "per_source": [{"source", "summary"}], "episodes": records}.
@@ -169,6 +171,8 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
                 rec = run_episode(e, pol, s)
                 rec.pop("ended")
                 recs.append({**rec, "source": name})
+                if on_episode is not None:
+                    on_episode(recs[-1])
                 if bar is not None:
                     bar.update(1)
         finally:

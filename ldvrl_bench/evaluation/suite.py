@@ -20,7 +20,7 @@ import json
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -160,7 +160,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
               episodes: int | None = None, split: str = "test", env: str = "uav",
               env_overrides: dict[str, Any] | None = None, n_boot: int = 10_000,
               out_dir: Path | None = None, log: Any = None,
-              conditions: Sequence[str] | None = None) -> dict[str, Any]:
+              conditions: Sequence[str] | None = None,
+              on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Fly every policy (runs and baselines) in every condition of ``suite``.
 
     Args:
@@ -180,6 +181,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         log: a text stream for one progress line per cell (default stderr; None-like False for none).
         conditions: fly only these conditions (names in ``CONDITIONS``, in this order) instead of the
             suite's own, e.g. the ablation's few validation conditions (``agents/ablation.py``).
+        on_episode: called with each episode's record (with its "condition") as it finishes: what an
+            interrupted suite keeps of the cell in flight.
 
     Returns:
         {"suite", "split", "episodes", "conditions": [...], "policies": [...], "cells": [{"policy",
@@ -214,7 +217,14 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
                "model_sha256": model_sha.get(label)}
         cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
         if cell_file is not None and cell_file.is_file():
-            done = json.loads(cell_file.read_text())
+            try:
+                done = json.loads(cell_file.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise ValueError(f"{cell_file} is not a complete suite cell ({exc}); delete it to fly that "
+                                 f"cell again") from None
+            if not isinstance(done, dict):
+                raise ValueError(f"{cell_file} is not a suite cell (a JSON object with key and cell); delete it "
+                                 f"to fly that cell again")
             if done.get("key") == json.loads(json.dumps(key, default=str)):
                 cells.append(done["cell"])
                 if stream:
@@ -224,7 +234,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         res = evaluate([label] if kind == "run" else (), label if kind == "policy" else None, episodes=n_ep,
                        seeds=SEED_SETS[split], env=env, env_kwargs=overrides if kind == "policy" else None,
                        env_overrides=overrides if kind == "run" else None, wrappers=cond.wrappers,
-                       n_boot=n_boot)
+                       n_boot=n_boot, on_episode=None if on_episode is None else (
+                           lambda rec, c=cond.name: on_episode({**rec, "condition": c})))
         cell = {"policy": label, "condition": cond.name, "summary": res["pooled"],
                 "episodes": res["episodes"], "seconds": time.perf_counter() - t0}
         cells.append(cell)
