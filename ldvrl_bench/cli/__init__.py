@@ -19,6 +19,7 @@ from ldvrl_bench.cli.evaluate import evaluate
 from ldvrl_bench.cli.export import export, ship_agent
 from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
+from ldvrl_bench.cli.study import study_app
 from ldvrl_bench.cli.suite import suite_app
 from ldvrl_bench.cli.train import train
 from ldvrl_bench.cli.weights import weights_app
@@ -34,6 +35,7 @@ app.add_typer(weights_app, name="weights")
 app.add_typer(dataset_app, name="dataset")
 app.add_typer(ablation_app, name="ablation")
 app.add_typer(suite_app, name="suite")
+app.add_typer(study_app, name="study")
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("export")(export)

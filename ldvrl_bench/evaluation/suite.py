@@ -111,13 +111,16 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 #: choice that validation2 has informed, "validation4" for one that validation3 has informed. "test2" is a
 #: second report-only set: a result read after several looks at one set is optimistic (adaptive reuse), so a
 #: model the test seeds have judged before is confirmed once on seeds that no choice and no report has seen
-#: (docs/generalisation.md, "Seeds", counts the looks each set has had).
+#: (docs/generalisation.md, "Seeds", counts the looks each set has had). "test3"-"test5" are sealed splits
+#: no one has read, for studies (``ldvrl_bench/studies``): each judges the one candidate its study chooses, and
+#: a study's ledger refuses a second.
 SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,),
-                                         "validation3": (400,), "validation4": (500,), "test2": (600,)}
+                                         "validation3": (400,), "validation4": (500,), "test2": (600,),
+                                         "test3": (700,), "test4": (800,), "test5": (900,)}
 
 
 #: The report-only seed sets: never chosen on.
-TEST_SPLITS = ("test", "test2")
+TEST_SPLITS = ("test", "test2", "test3", "test4", "test5")
 
 
 #: The seed sets a model may be chosen on (every one but the test sets).
