@@ -37,8 +37,9 @@ def trial_states(spec: StudySpec, store: Store) -> list[dict[str, Any]]:
     out = []
     for task in tasks_of(spec, store.dir / TRIALS_DIR):
         rec, fail = store.record(task["name"]), store.failure(task["name"])
-        if rec is not None and rec.get("key") == task["key"]:
-            out.append({"name": task["name"], "variant": task["variant"], "state": "done", "record": rec})
+        if rec is not None and rec.get("config_key") == task["config_key"]:
+            out.append({"name": task["name"], "variant": task["variant"], "state": "done", "record": rec,
+                        "current_code": rec.get("key") == task["key"]})
         elif fail is not None and fail.get("key") == task["key"]:
             out.append({"name": task["name"], "variant": task["variant"], "state": "failed", "failure": fail})
         else:
@@ -174,7 +175,8 @@ def status(spec: StudySpec, store: Store) -> dict[str, Any]:
     choice = read_json_key(store.dir / CHOICE, "results", "study choice") if (store.dir / CHOICE).is_file() else None
     test = read_json_key(store.dir / TEST, "results", "study test") if (store.dir / TEST).is_file() else None
     return {"name": spec.name, "dir": str(store.dir),
-            "trials": [{k: v for k, v in s.items() if k in ("name", "variant", "state")} for s in states],
+            "trials": [{k: v for k, v in s.items() if k in ("name", "variant", "state", "current_code")}
+                       for s in states],
             "counts": {k: sum(s["state"] == k for s in states) for k in ("done", "failed", "pending")},
             "failures": {s["name"]: s["failure"]["error"] for s in states if s["state"] == "failed"},
             "choice": choice, "test": test, "looks": Ledger(store.dir).looks(),

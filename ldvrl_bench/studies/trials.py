@@ -4,8 +4,9 @@ study's validation split.
 
 A trial task (:func:`tasks_of`) is ``{"name", "kind": "train" | "model" | "policy", "options" (train options
 with the seed), "model", "policy", "validate" ({"split", "conditions", "episodes"}), "run_dir", "threads",
-"key"}``. ``key`` is the sha256 of everything that makes the trial this trial (its config, the judging and the
-code version): a finished trial whose record holds the same key is never run again.
+"config_key", "key"}``. ``config_key`` is the sha256 of everything that makes the trial this trial (its config
+and its judging), ``key`` that and the code version: a finished trial whose record holds the same key is
+never run again; one whose config is the same but whose code is older still reports (its record says so).
 
 A training trial resumes its own run folder: a study killed mid-trial continues that trial from its last
 checkpoint, exactly as ``ldvrl-bench train --resume`` would.
@@ -80,6 +81,7 @@ def tasks_of(spec: StudySpec, trials_dir: Path, threads: int = 1) -> list[Task]:
         tasks.append(task)
     for t in tasks:
         identity = {k: v for k, v in t.items() if k not in ("run_dir", "threads", "model")}
+        t["config_key"] = hashlib.sha256(canonical({"trial": identity}).encode()).hexdigest()
         t["key"] = hashlib.sha256(canonical({"trial": identity, "code": code_version()}).encode()).hexdigest()
     return tasks
 
@@ -124,6 +126,6 @@ def run_trial(task: Task) -> dict[str, Any]:
     runs, policies = ([model], []) if model is not None else ([], [task["policy"]])
     judged = judge(runs, policies, task["validate"])
     label = next(iter(judged["pooled"]))
-    return {"name": task["name"], "key": task["key"], "model": model,
+    return {"name": task["name"], "key": task["key"], "config_key": task["config_key"], "model": model,
             "model_sha256": sha256_file(Path(model)) if model is not None else None, "training": training,
             "validation": {"summary": judged["pooled"][label], "cells": judged["cells"]}}
