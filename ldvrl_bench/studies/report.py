@@ -72,7 +72,8 @@ def build(spec: StudySpec, store: Store, spec_path: str) -> dict[str, Any]:
             t = r.get("training") or {}
             v = r["validation"]["summary"]
             done = "done" if s.get("current_code", True) else "done (older code)"
-            lines.append(f"| {s['name']} | {done} | {t.get('episodes', '-')} | {_fmt(t.get('mean_length_last_50'), 1)} | "
+            lines.append(f"| {s['name']} | {done} | {t.get('episodes', '-')} | "
+                         f"{_fmt(t.get('mean_length_last_50'), 1)} | "
                          f"{_fmt(t.get('success_rate_last_50'))} | {format_ci(v, 'success_rate')} | "
                          f"{format_ci(v, 'mean_length', 1)} | {r.get('attempts', 1)} |")
         elif s["state"] == "failed":
