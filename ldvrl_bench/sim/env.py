@@ -202,6 +202,21 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         a = validate_action(action)
+        return self.step_command(self.config.speeds.command(a))
+
+    def step_command(self, command: VelocityCommand) -> tuple[dict[str, np.ndarray], float, bool, bool,
+                                                             dict[str, Any]]:
+        """One step flying any body-frame velocity command (``step`` flies its action's command): what a
+        vehicle following free velocity set-points does (``ldvrl-bench sim serve``). Rewards and episode
+        ends are the same as ``step``'s.
+
+        Raises:
+            ValueError: a command that is not four finite numbers.
+        """
+        if len(command) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in command):
+            raise ValueError(f"a velocity command is four finite numbers (forward, right, up, yaw_right); "
+                             f"got {command!r}")
+        command = VelocityCommand(*(float(v) for v in command))
         if self._closed:
             raise RuntimeError("step() called after close(): call reset() first (it rebuilds the world)")
         if self._done:
@@ -210,7 +225,7 @@ class TrackingEnv(gym.Env[dict[str, np.ndarray], np.int64]):
         cfg = self.config
         if cfg.speed_change_step and self._steps == cfg.speed_change_step:  # a speed change within the episode
             self._target_speed *= cfg.speed_change_factor
-        images, collided = self._advance(cfg.speeds.command(a))
+        images, collided = self._advance(command)
         obs, box = self._observation(images)
         self._steps += 1
         visible = box is not None

@@ -38,10 +38,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from ldvrl_bench.sim.config import EnvConfig
-from ldvrl_bench.sim.mavlink_vehicle import OFFBOARD, SimVehicle, VehicleConfig, vehicle_endpoint
+from ldvrl_bench.sim.mavlink_vehicle import OFFBOARD, Setpoint, SimVehicle, VehicleConfig, vehicle_endpoint
 from ldvrl_bench.sim.source import SimEpisodes
 from ldvrl_bench.sim.uav import wrap_angle
-from ldvrl_runtime.actions import ActionSpeeds
+from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.io import mavlink_wire as wire
 from ldvrl_runtime.seeds import eval_env_seeds
@@ -96,8 +96,9 @@ class SimMavlinkSource(SimEpisodes):
         except ValueError:
             self.env.close()
             raise
-        #: Per step: the action the vehicle flew and why ("offboard", "hold_mode", "off_table", "no_setpoint").
-        self.flown: list[tuple[int, str]] = []
+        #: Per step: the action (or command) the vehicle flew and why ("offboard", "hold_mode", "off_table",
+        #: "no_setpoint").
+        self.flown: list[tuple[int | VelocityCommand, str]] = []
         self.counts = {"answer_timeouts": 0, "late_answers": 0, "offboard_waits": 0, "offboard_wait_timeouts": 0,
                        "realtime_overruns": 0}
         self._warned_hold = False
@@ -131,7 +132,12 @@ class SimMavlinkSource(SimEpisodes):
     def _before_decide(self) -> None:
         self._mark = self.vehicle.mark()
 
-    def _next_action(self, step: int, decide_time_s: float) -> int | str:
+    def _fly(self, flown: Setpoint | None) -> tuple[int | VelocityCommand, str]:
+        """What the vehicle flies for the newest set-point, and why: here an action of the table
+        (:meth:`SimVehicle.action_for`); ``sim serve`` flies any velocity."""
+        return self.vehicle.action_for(flown)
+
+    def _next_action(self, step: int, decide_time_s: float) -> int | str | VelocityCommand:
         ms = wire.time_boot_ms(decide_time_s)
         if self.stepping == "lockstep":
             answer = self.vehicle.wait_answer(ms, self._mark, self.answer_timeout_s)
@@ -154,7 +160,7 @@ class SimMavlinkSource(SimEpisodes):
         end = self.vehicle.take_end_request()
         if end is not None:
             return end
-        action, why = self.vehicle.action_for(flown)
+        action, why = self._fly(flown)
         if why == "hold_mode" and not self._warned_hold and self.log is not None:
             self._warned_hold = True
             print(f"sim-mavlink: the vehicle is in {self.vehicle.mode}, not OFFBOARD: it holds position "

@@ -494,12 +494,16 @@ class SimVehicle:
     def describe(self) -> dict[str, Any]:
         with self._cv:
             answered: dict[str, int] = {}
-            for _, result in self.command_log:
+            by_id: dict[str, dict[str, int]] = {}
+            for cmd, result in self.command_log:
                 name = wire.MAV_RESULT_NAMES.get(result, str(result))
                 answered[name] = answered.get(name, 0) + 1
+                by_id.setdefault(str(cmd), {}).setdefault(name, 0)
+                by_id[str(cmd)][name] += 1
             unsupported = sorted({c for c, r in self.command_log if r == MAV_RESULT["UNSUPPORTED"]})
             return {"connection": self.connection_string, "config": asdict(self.config), "mode": self.rules.mode,
                     "counts": {**self.counts, **self.rules.counts}, "commands_answered": answered,
+                    "commands_by_id": by_id,
                     "unsupported_command_ids": unsupported,
                     "mode_log": [{"t_s": round(t, 3), "mode": m} for t, m in self.mode_log]}
 

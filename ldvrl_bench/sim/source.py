@@ -67,9 +67,10 @@ class SimEpisodes:
         return {"name": self.name, "env_seeds": self.env_seeds, "env_config": self.config.to_dict()}
 
     # -- hooks ----------------------------------------------------------------------------------------
-    def _next_action(self, step: int, decide_time_s: float) -> int | str:
-        """The action id of this step (called after the step's frames were consumed), or a string: the
-        episode ends here with that outcome (a vehicle told to land)."""
+    def _next_action(self, step: int, decide_time_s: float) -> int | str | VelocityCommand:
+        """The action id of this step (called after the step's frames were consumed), a free velocity
+        command (a vehicle following any set-point), or a string: the episode ends here with that outcome
+        (a vehicle told to land)."""
         raise NotImplementedError
 
     def _before_frame(self, step: int, index: int) -> None:
@@ -112,7 +113,8 @@ class SimEpisodes:
                     if isinstance(action, str):
                         ended_by = action
                         break
-                    obs, r, term, trunc, info = env.step(action)
+                    obs, r, term, trunc, info = env.step_command(action) \
+                        if isinstance(action, VelocityCommand) else env.step(action)
                     step += 1
                     self.now_s = round(origin + (step + 1) * dt, 9)
                     self._stepped(info)

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ldvrl_runtime.frames import FrameSpec
-from ldvrl_runtime.io import rosbag, video
+from ldvrl_runtime.io import rosbag, video, zmq_camera
 from ldvrl_runtime.io.sensor import check_channels
 
 __all__ = ["open_sensor_source"]
@@ -21,7 +21,8 @@ def open_sensor_source(source: str, spec: FrameSpec, *, policy_kind: str, detect
                        topics: dict[str, str | None] | None = None, episodes: int | None = None) -> Any | None:
     """THE dispatch of ``ldvrl-run --source`` over real sensors, by what ``source`` is.
 
-    ``camera:N`` (OpenCV device N); a ``.mcap`` / ``.db3`` file or a folder with ``metadata.yaml`` (ROS 2 bag);
+    ``zmq:tcp://HOST:PORT`` (a camera published over ZeroMQ: ``io.zmq_camera``); ``camera:N`` (OpenCV device
+    N); a ``.mcap`` / ``.db3`` file or a folder with ``metadata.yaml`` (ROS 2 bag);
     a video file (``io.video.VIDEO_SUFFIXES``); any other folder (images). The source is checked against the
     images the model and the detector read (:func:`~ldvrl_runtime.io.sensor.check_channels`) before a frame is read.
 
@@ -38,6 +39,9 @@ def open_sensor_source(source: str, spec: FrameSpec, *, policy_kind: str, detect
     named = {k: v for k, v in (topics or {}).items() if v}
     p = Path(source)
     src: Any
+    if source.startswith(zmq_camera.SOURCE_PREFIX):  # a camera published over ZeroMQ (ldvrl-bench sim serve)
+        check_channels(source, zmq_camera.ZmqCameraSource.channels, policy_kind, detector_name, detector_kind)
+        return zmq_camera.ZmqCameraSource(source, spec, episodes=episodes)
     if source.startswith("camera:"):
         check_channels(source, ("rgb",), policy_kind, detector_name, detector_kind)
         src = video.open_camera(source, spec)
