@@ -9,8 +9,9 @@ up to ``retries`` times, then reported as failed with its last error: never drop
 the driver as each trial finishes, so the driver writes every record (atomically) as soon as it exists and a
 killed study loses only the trials in flight.
 
-Ray is an optional extra (``pip install 'ldvrl-bench[ray]'``). Every Ray process is bound to 127.0.0.1 and
-the dashboard is off: these machines may send traffic to loopback addresses only.
+Ray is an optional extra (``pip install 'ldvrl-bench[ray]'``). A local instance keeps every Ray process on
+127.0.0.1, with the dashboard and usage reports off: these machines may send traffic to loopback addresses
+only (Ray otherwise picks the machine's own address).
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ TrialFn = Callable[[Task], dict[str, Any]]
 OnDone = Callable[[Task, dict[str, Any]], None]
 OnFailed = Callable[[Task, str, int], None]
 EXECUTORS = ("serial", "ray")
+#: Ray's switch that keeps every node of a single-machine instance on 127.0.0.1 ("0"); a cluster started by hand
+#: on loopback needs it in the environment of each ``ray start`` too (docs/studies.md).
+LOOPBACK_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
 def _error_text(exc: BaseException) -> str:
@@ -68,11 +72,20 @@ class RayExecutor:
     name = "ray"
 
     def _init(self) -> Any:
+        local = not (self.address or os.environ.get("RAY_ADDRESS"))
+        # Ray resolves 127.0.0.1 to the machine's own address unless told it runs a single-machine cluster,
+        # and would report usage statistics over the network: neither may happen here.
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        if local:
+            os.environ.setdefault(LOOPBACK_ONLY, "0")
         try:
             import ray
+            from ray._private import ray_constants
         except ImportError:
             raise ValueError("--executor ray needs Ray, which is not installed: pip install 'ldvrl-bench[ray]'") \
                 from None
+        if local:  # read when ray is first imported: set it too where it was imported before
+            ray_constants.ENABLE_RAY_CLUSTER = os.environ[LOOPBACK_ONLY] not in ("0", "false", "False")
         if not ray.is_initialized():
             address = self.address or os.environ.get("RAY_ADDRESS") or None
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False,
