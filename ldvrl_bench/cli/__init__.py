@@ -19,6 +19,8 @@ from ldvrl_bench.cli.evaluate import evaluate
 from ldvrl_bench.cli.export import export, ship_agent
 from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
+from ldvrl_bench.cli.reproduce import reproduce
+from ldvrl_bench.cli.sim import sim_app
 from ldvrl_bench.cli.study import study_app
 from ldvrl_bench.cli.suite import suite_app
 from ldvrl_bench.cli.train import train
@@ -36,11 +38,13 @@ app.add_typer(dataset_app, name="dataset")
 app.add_typer(ablation_app, name="ablation")
 app.add_typer(suite_app, name="suite")
 app.add_typer(study_app, name="study")
+app.add_typer(sim_app, name="sim")
 app.command("train")(train)
 app.command("evaluate")(evaluate)
 app.command("export")(export)
 app.command("plot")(plot)
 app.command("models")(models)
+app.command("reproduce")(reproduce)
 
 # Older spellings, kept working (hidden from --help) so that scripts and docs written with them still run.
 ALIASES: tuple[tuple[typer.Typer, str, Callable[..., None]], ...] = (

@@ -102,3 +102,34 @@ def serve_cmd(
     else:
         typer.echo(f"sim serve: {summary['episodes']} episode(s), success rate {summary['success_rate']}, "
                    f"outcomes {summary['outcomes']}, frame -> set-point {summary['frame_to_setpoint_ms']}")
+
+
+@sim_app.command("compare")
+def compare_cmd(
+    model: Path = typer.Option(Path("weights/dqn.onnx"), help="Exported policy (.onnx) both loops fly."),
+    episodes: int = typer.Option(20, min=1, help="Episodes (evaluation env seeds, as evaluate)."),
+    seeds: str = typer.Option("0", help="Evaluation seeds, e.g. 0 or 0-2."),
+    out: Path = typer.Option(..., help="Folder for two-process.json (the result record), serve.json, run.json."),
+) -> None:
+    """`sim serve` + `ldvrl-run` in two processes vs the in-process loop, same seeds (docs/flight.md)."""
+    from ldvrl_bench.bench.two_process import run_two_process
+    from ldvrl_runtime.fileio import write_json_atomic
+    from ldvrl_runtime.paths import shipped_or_given
+    from ldvrl_runtime.provenance import result_record
+    from ldvrl_runtime.seeds import parse_seeds
+
+    target = out / "two-process.json"
+    if target.exists():
+        raise ValueError(f"{target} exists: choose another --out (result files are never overwritten)")
+    seed_list = parse_seeds(seeds)
+    rec = run_two_process(shipped_or_given(model, "weights"), seeds=seed_list, episodes=episodes, work_dir=out,
+                          progress=lambda line: print(f"sim compare: {line}", file=sys.stderr, flush=True))
+    command = f"ldvrl-bench sim compare --model {model} --episodes {episodes} --seeds {seeds} --out {out}"
+    write_json_atomic(target, {**result_record("sim compare", rec, config={"model": str(model), "episodes": episodes,
+                                                                           "seeds": seed_list}, seed=seed_list[0]),
+                               "command": command})
+    a, b = rec["in_process"], rec["two_process"]
+    lat = b["frame_to_setpoint_ms"] or {}
+    typer.echo(f"in-process success {a['success_rate']:.3f}; two processes {b['success_rate']:.3f} "
+               f"({rec['same_outcome_episodes']}/{episodes} same outcome); frame -> set-point p50 "
+               f"{lat.get('p50_ms')} ms, p99 {lat.get('p99_ms')} ms")

@@ -15,7 +15,6 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -128,7 +127,7 @@ def test_mavsdk_offboard_velocity_pattern_flies_the_served_vehicle(tmp_path: Pat
     assert result["hold_after_stop"] is True
     assert result["home"] == (pytest.approx(47.397742), pytest.approx(8.545594))
     record = json.loads(out.read_text())
-    if os.environ.get("LDVRL_MAVSDK_RECORD"):  # the result file docs/flight.md cites (the served record + MAVSDK's view)
+    if os.environ.get("LDVRL_MAVSDK_RECORD"):  # the result file docs/flight.md cites
         from ldvrl_runtime.fileio import write_json_atomic
         record["results"]["mavsdk"] = {"version": getattr(mavsdk, "__version__", None),
                                        **{k: str(v) if isinstance(v, FlightMode) else v for k, v in result.items()}}
