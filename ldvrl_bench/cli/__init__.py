@@ -19,6 +19,7 @@ from ldvrl_bench.cli.evaluate import evaluate
 from ldvrl_bench.cli.export import export, ship_agent
 from ldvrl_bench.cli.models import models
 from ldvrl_bench.cli.plot import plot
+from ldvrl_bench.cli.reproduce import reproduce
 from ldvrl_bench.cli.sim import sim_app
 from ldvrl_bench.cli.study import study_app
 from ldvrl_bench.cli.suite import suite_app
@@ -43,6 +44,7 @@ app.command("evaluate")(evaluate)
 app.command("export")(export)
 app.command("plot")(plot)
 app.command("models")(models)
+app.command("reproduce")(reproduce)
 
 # Older spellings, kept working (hidden from --help) so that scripts and docs written with them still run.
 ALIASES: tuple[tuple[typer.Typer, str, Callable[..., None]], ...] = (

@@ -167,8 +167,9 @@ def _figure(content: dict[str, Any], path: Path) -> bool:
     return True
 
 
-def _html(markdown: str, png: bytes | None, title: str) -> str:
-    """A self-contained page: the Markdown's headings, paragraphs and tables as HTML, the figure inline."""
+def markdown_to_html(markdown: str, images: list[tuple[str, bytes]], title: str) -> str:
+    """A self-contained page: the Markdown's headings, paragraphs, lists and tables as HTML, and ``images``
+    ((caption, PNG bytes)) embedded under the first heading."""
     out, table = [], False
     for line in markdown.splitlines():
         cell_line = line.startswith("|")
@@ -187,8 +188,14 @@ def _html(markdown: str, png: bytes | None, title: str) -> str:
         elif line.startswith("#"):
             level = len(line) - len(line.lstrip("#"))
             out.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
-            if level == 1 and png is not None:
-                out.append(f'<img alt="figure" src="data:image/png;base64,{base64.b64encode(png).decode()}">')
+            if level == 1:
+                for caption, png in images:
+                    out.append(f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,'
+                               f'{base64.b64encode(png).decode()}"><figcaption>{html.escape(caption)}</figcaption>'
+                               f'</figure>')
+        elif line.lstrip().startswith("- "):
+            depth = (len(line) - len(line.lstrip())) // 2
+            out.append(f'<li style="margin-left:{1.5 * depth + 1}em">{_inline(line.lstrip()[2:])}</li>')
         elif line.strip():
             out.append(f"<p>{_inline(line)}</p>")
     if table:
@@ -215,7 +222,8 @@ def write_report(spec: StudySpec, store: Store, spec_path: str) -> list[Path]:
     if png is not None:
         written.append(png_path)
     write_text_atomic(d / "report.md", content["markdown"])
-    write_text_atomic(d / "report.html", _html(content["markdown"], png, f"Study {spec.name}"))
+    write_text_atomic(d / "report.html", markdown_to_html(content["markdown"], [] if png is None else
+                                                          [("the candidates", png)], f"Study {spec.name}"))
     if content["rows"]:
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=list(content["rows"][0]))

@@ -53,6 +53,11 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench bench quantize": (["--model", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench replay": (["--input", "thermal"], "thermal"),
     "ldvrl-bench bench update": (["--what", "everything"], "everything"),
+    "ldvrl-bench reproduce": (["--out", "out/r", "--budget", "huge"], "huge"),
+    "ldvrl-bench study list": (["--jsn"], "--jsn"),  # it takes no values: a mistyped option then
+    "ldvrl-bench study report": ([MISSING], MISSING),
+    "ldvrl-bench study run": ([f"{MISSING}.toml"], f"{MISSING}.toml"),
+    "ldvrl-bench study status": ([MISSING], MISSING),
     "ldvrl-bench suite choose": (["--record", f"{MISSING}.json"], f"{MISSING}.json"),
     "ldvrl-bench suite pool": (["--record", f"{MISSING}.json", "--setting", "A=r0,r1", "--out", "out"],
                                f"{MISSING}.json"),
