@@ -62,6 +62,8 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench suite pool": (["--record", f"{MISSING}.json", "--setting", "A=r0,r1", "--out", "out"],
                                f"{MISSING}.json"),
     "ldvrl-bench dataset bag": (["--depth-encoding", "8UC1", "--out", "out/b.mcap"], "8UC1"),
+    "ldvrl-bench sim serve": (["--camera", "udp://127.0.0.1:5570"], "udp://127.0.0.1:5570"),
+    "ldvrl-bench sim compare": (["--seeds", "x", "--out", "out"], "x"),
     "ldvrl-bench dataset detect": (["--input", "thermal", "--out", "out/ds"], "thermal"),
     "ldvrl-bench dataset episodes": (["--model", f"{MISSING}.pt", "--out", "out/rec.npz"], f"{MISSING}.pt"),
     "ldvrl-bench dataset info": ([f"{MISSING}.npz"], f"{MISSING}.npz"),
