@@ -120,6 +120,10 @@ def hard_update(target: nn.Module, online: nn.Module) -> None:
     target.load_state_dict(online.state_dict())
 
 
+#: The largest replay buffer a config may ask for: 100x the paper's 10,000 (and about 50 GB of frames when full).
+MAX_BUFFER_SIZE = 1_000_000
+
+
 @dataclass(frozen=True)
 class OffPolicyConfig:
     """What the DQN and DDPG configs share: the replay, the update schedule, terminal handling, the networks
@@ -179,6 +183,9 @@ class OffPolicyConfig:
             v = getattr(self, f_name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise bad(f_name, "must be an integer >= 1")
+        if self.buffer_size > MAX_BUFFER_SIZE:
+            raise bad("buffer_size", f"must be at most {MAX_BUFFER_SIZE:,} transitions (the replay arrays' index "
+                                     f"tables alone would take {self.buffer_size * 8 / 2**30:,.0f} GiB)")
         if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
             raise bad("learning_starts", "must be an integer >= 0")
         if not 0.0 <= self.gamma <= 1.0:

@@ -9,6 +9,8 @@ import typer
 
 from ldvrl_bench.runs.config import new_run_configs
 from ldvrl_bench.runs.rundir import resumed_run_configs
+from ldvrl_runtime.configs import check_threads
+from ldvrl_runtime.fileio import output_lock, remove_stale_temps
 
 if TYPE_CHECKING:
     from ldvrl_bench.agents.registry import AgentConfig
@@ -64,6 +66,8 @@ def train(
     from ldvrl_bench.training.loop import train as run_training
 
     cfg: AgentConfig
+    if threads is not None:
+        check_threads(threads)
     if resume:
         given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
                  "--env": env, "--env-set": env_set or None, "--env-preset": env_preset,
@@ -87,7 +91,11 @@ def train(
     slow = slow_precision_warning(cfg.precision)
     if slow is not None:
         typer.echo(slow, err=True)
-    res = run_training(rc, cfg, out, resume=resume, progress=progress)
+    with output_lock(out):  # held for the run: a second train into the same run is refused, naming this PID
+        if resume:  # a writer killed mid-checkpoint leaves hidden temp folders: they are never read, only removed
+            for folder in (out, out / "checkpoints", out / "snapshots"):
+                remove_stale_temps(folder)
+        res = run_training(rc, cfg, out, resume=resume, progress=progress)
     s = res.summary
     typer.echo(f"done: {res.episodes_done} episodes, {res.global_step} env steps -> {out}")
     typer.echo(f"  last-50 success rate {s['success_rate_last_50']:.2f}, mean length {s['mean_length_last_50']:.1f}; "

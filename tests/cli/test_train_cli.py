@@ -1,11 +1,14 @@
 """`train`, `evaluate`, `plot`, `models` and `bench replay` on tiny budgets (the toy task)."""
 
 import json
+import os
 
 from cli_output import one_line_error
 from typer.testing import CliRunner
 
+from ldvrl_bench.agents.dqn import DQNConfig
 from ldvrl_bench.cli import app
+from ldvrl_runtime.fileio import output_lock
 
 runner = CliRunner(env={"COLUMNS": "250"})  # wide: no wrapping inside paths
 
@@ -32,9 +35,21 @@ def test_train_resume_evaluate_plot(tmp_path):
     again = runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", *TINY])
     assert one_line_error(again) == (f"error: run directory {out} already holds a run: pass resume=True (--resume) "
                                      f"or choose another --out")
+    # a second writer of the run is refused, naming the holder
+    with output_lock(out):
+        busy = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "3", "--no-progress"])
+    assert one_line_error(busy) == (f"error: --out {out} is in use by another process (PID {os.getpid()}, lock "
+                                    f"{tmp_path / '.run.lock'}): wait for it to finish or choose another --out")
+    # what a writer killed mid-checkpoint leaves (a dead PID's temp folder and file) is removed by --resume
+    stale = [out / "checkpoints" / ".ckpt-000009.tmp4194000", out / ".model.pt.tmp4194000"]
+    stale[0].mkdir()
+    (stale[0] / "agent.pt").write_bytes(b"half")
+    stale[1].write_bytes(b"half")
+    (out / "notes.txt").write_text("mine")
     res = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "3", "--no-progress"])
     assert res.exit_code == 0, res.output
     assert len((out / "episodes.csv").read_text().strip().splitlines()) == 1 + 3
+    assert not any(p.exists() for p in stale) and (out / "notes.txt").read_text() == "mine"
 
     ev = runner.invoke(app, ["evaluate", "--run", str(out), "--episodes", "2", "--seeds", "0,1", "--json",
                              "--n-boot", "200", "--out", str(tmp_path / "eval.json")])
@@ -77,6 +92,11 @@ def test_train_rejects_bad_options(tmp_path):
     res = runner.invoke(app, ["train", "--out", str(x), *TINY, "--set", "nonsense=1"])
     assert one_line_error(res).startswith("error: DQNConfig: unknown field 'nonsense'; valid fields: ['adam_eps', ")
     assert not x.exists()  # refused before anything is written
+    res = runner.invoke(app, ["train", "--out", str(x), *TINY, "--threads", "100000"])
+    assert res.exit_code == 2 and "--threads must be an integer in [1, " in one_line_error(res)
+    res = runner.invoke(app, ["train", "--out", str(x), *TINY, "--set", "buffer_size=1000001"])
+    assert one_line_error(res).startswith("error: DQNConfig.buffer_size must be at most 1,000,000 transitions")
+    assert DQNConfig(buffer_size=1_000_000).buffer_size == 1_000_000  # exactly the bound is valid
     res = runner.invoke(app, ["train", "--out", str(tmp_path / "y"), "--resume"])
     assert one_line_error(res) == (f"error: cannot resume: {tmp_path / 'y' / 'config.json'} does not exist "
                                    f"(not a training run directory)")
