@@ -239,7 +239,7 @@ def is_disk_full(exc: BaseException) -> bool:
     if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return True
     text = str(exc)
-    return "No space left on device" in text or "Disk quota exceeded" in text or (
+    return any(m in text for m in ("No space left on device", "Disk quota exceeded", "database or disk is full")) or (
         isinstance(exc, RuntimeError) and "inline_container" in text and "write" in text.lower())
 
 

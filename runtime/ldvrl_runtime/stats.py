@@ -11,7 +11,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-
 #: The most bootstrap resamples a command may ask for (``--n-boot``): far past where the interval stops moving.
 MAX_N_BOOT = 1_000_000
 _BLOCK_ELEMENTS = 1 << 22

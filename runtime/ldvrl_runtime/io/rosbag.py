@@ -143,6 +143,11 @@ class BagSource:
             raise ValueError(f"{self.path} is not a readable ROS 2 bag ({type(exc).__name__}: {exc})") from None
         try:
             yield r
+        except ValueError:
+            raise
+        except Exception as exc:  # damaged part-way through (a bad zstd chunk, a torn sqlite page): one line too
+            raise ValueError(f"{self.path} is damaged past its header ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:200]}); record or copy the bag again") from None
         finally:
             r.close()
 
@@ -389,6 +394,16 @@ class BagWriter:
                 written = next(p for p in self._bag_dir.iterdir() if p.suffix in BAG_FILE_SUFFIXES)
                 with open(written, "rb") as src, atomic_open(self.out, "wb") as dst:
                     shutil.copyfileobj(src, dst)
+            elif self.out.is_dir():  # --force into an existing folder: replace the bag's own files, keep the rest
+                new = {f.name for f in self._bag_dir.iterdir()}
+                for f in self._bag_dir.iterdir():
+                    os.replace(f, self.out / f.name)
+                for name in new:  # this bag's storage file under the other storage's name: an older bag of ours
+                    for other in BAG_FILE_SUFFIXES:
+                        stale = self.out / (Path(name).stem + other)
+                        if stale.name not in new and stale.is_file():
+                            stale.unlink()
+                fsync_dir(self.out)
             else:
                 with atomic_directory(self.out) as folder:
                     for f in self._bag_dir.iterdir():

@@ -252,3 +252,30 @@ def test_the_writer_never_overwrites_and_leaves_nothing_on_failure(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b.mcap"]  # no c.mcap, no temporary folder
     with pytest.raises(ValueError, match="image for /x has encoding 'mono8'"), BagWriter(tmp_path / "d.mcap") as bag:
         bag.image("/x", S, np.zeros((2, 2), np.uint8), "mono8")
+
+
+@pytest.mark.parametrize("offset", [100, 250, 1300])  # inside its chunks: the zstd (or rosbags') reader fails
+def test_a_bag_damaged_mid_stream_is_one_line_naming_the_file(tmp_path, offset):
+    bag = known_bag(tmp_path / "bag.mcap")
+    data = bytearray(bag.read_bytes())
+    data[offset:offset + 32] = bytes(b ^ 0xFF for b in data[offset:offset + 32])
+    bag.write_bytes(bytes(data))
+    res = runner.invoke(app, ["--model", str(write_policy(tmp_path / "p.onnx")), "--source", str(bag),
+                              "--no-progress"])
+    assert res.exit_code == 2, res.output
+    line = one_line_error(res)
+    assert line.startswith(f"error: {bag} is damaged past its header (") and line.endswith("record or copy the bag "
+                                                                                           "again")
+
+
+def test_force_into_a_bag_folder_replaces_the_bag_and_keeps_the_users_other_files(tmp_path):
+    folder = tmp_path / "bagdir"
+    known_bag(folder, storage="mcap")
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="already holds files; pass --force"):
+        BagWriter(folder, storage="sqlite3")
+    with BagWriter(folder, storage="sqlite3", force=True) as bag:
+        bag.action(1, 3)
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["bagdir.db3", "metadata.yaml", "notes.txt"]  # the old bagdir.mcap went, the user's file stayed
+    assert (folder / "notes.txt").read_text() == "mine"
