@@ -171,3 +171,17 @@ def test_interruptible_restores_the_handlers_it_replaced():
         os.kill(os.getpid(), signal.SIGTERM)
     assert e.value.code == 143 and e.value.reason == "SIGTERM"
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
+def test_the_runtime_flies_the_speeds_written_in_the_models_metadata(tmp_path):
+    """A non-default table inside the envelope: each command carries the model's speeds, not the defaults."""
+    model = _model(tmp_path, horizontal=1.25, yaw=30.0)
+    cmds = tmp_path / "cmds.jsonl"
+    res = run("--model", model, "--source", known_recording(tmp_path / "rec.npz"), "--no-progress",
+              "--sink", "jsonl", "--sink-out", cmds)
+    assert res.exit_code == 0, res.output
+    sent = [(x["forward"], x["right"], x["yaw_right"]) for x in map(json.loads, cmds.read_text().splitlines())
+            if x["kind"] == "command"]
+    turn = round(math.radians(30.0), 6)  # 0.523599
+    assert sent == [(1.25, 0.0, 0.0), (0.0, 0.0, -turn), (0.0, 1.25, 0.0), (1.25, 0.0, 0.0)]
+    assert "clamps" not in res.output
