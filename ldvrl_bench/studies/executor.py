@@ -28,8 +28,8 @@ TrialFn = Callable[[Task], dict[str, Any]]
 OnDone = Callable[[Task, dict[str, Any]], None]
 OnFailed = Callable[[Task, str, int], None]
 EXECUTORS = ("serial", "ray")
-#: Ray's switch that keeps every node of a single-machine instance on 127.0.0.1 ("0"); a cluster started by hand
-#: on loopback needs it in the environment of each ``ray start`` too (docs/studies.md).
+#: Ray's switch that keeps every process of a single-machine instance on 127.0.0.1 ("0"; it also refuses a second
+#: node: a cluster on loopback uses other loopback addresses, 127.0.0.2 and up, which Ray keeps; docs/studies.md).
 LOOPBACK_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
