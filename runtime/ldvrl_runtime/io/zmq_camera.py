@@ -96,7 +96,7 @@ def encode_event(event: Event | None, seq: int = 0) -> list[bytes | memoryview]:
             continue
         a = np.ascontiguousarray(img, dtype=np.dtype(CHANNEL_DTYPES[kind]))
         channels.append({"kind": kind, "dtype": CHANNEL_DTYPES[kind], "shape": list(a.shape)})
-        parts.append(memoryview(a).cast("B"))
+        parts.append(a.data.cast("B"))
     return [TOPICS["frame"], header({"seq": seq, "timestamp_s": event.timestamp_s, "decide": event.decide,
                                      "channels": channels}), *parts]
 
