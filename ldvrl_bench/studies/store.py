@@ -11,6 +11,7 @@ Layout of ``DIR``:
   ``trials/NAME/run/``: a training trial's run folder (checkpoints: a killed trial resumes);
   ``trials/NAME/failed.json``: a trial that failed every attempt, with its last error;
 * ``choice.json``: the selection (validation only); ``test.json``: the one read of the sealed test split;
+* ``runs.jsonl``: every ``study run`` (executor, trials run, wall clock, machine);
 * ``ledger.jsonl``: every test read (:mod:`ldvrl_bench.studies.ledger`);
 * ``report.md``, ``report.html`` (self-contained), ``table.csv``, ``figure.png``;
 * ``.lock``: held (advisory ``flock``) while a ``study run`` writes, so a second writer is refused.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,7 +30,7 @@ from typing import Any
 
 from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
 from ldvrl_runtime.paths import cache_dir
-from ldvrl_runtime.provenance import read_json_key, result_record
+from ldvrl_runtime.provenance import machine_info, read_json_key, result_record
 
 STUDY_FILE = "study.json"
 SPEC_COPY = "spec.toml"
@@ -37,6 +39,7 @@ RECORD = "record.json"
 FAILED = "failed.json"
 CHOICE = "choice.json"
 TEST = "test.json"
+RUNS_LOG = "runs.jsonl"
 
 
 def default_store(name: str) -> Path:
@@ -130,6 +133,21 @@ class Store:
         d.mkdir(parents=True, exist_ok=True)
         write_json_atomic(d / FAILED, result_record("study-trial-failed", {
             "name": task["name"], "key": task["key"], "error": error, "attempts": attempts}, config=task))
+
+    def log_run(self, entry: dict[str, Any]) -> None:
+        """Append one ``study run`` (its executor, trials run, wall clock, machine) to ``runs.jsonl``."""
+        line = json.dumps({**entry, "machine": machine_info(),
+                           "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, sort_keys=True)
+        with open(self.dir / RUNS_LOG, "a", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def runs(self) -> list[dict[str, Any]]:
+        path = self.dir / RUNS_LOG
+        if not path.is_file():
+            return []
+        return [json.loads(ln) for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
 
     def validation_episodes(self, name: str) -> list[dict[str, Any]]:
         cells = json.loads((self.trial_dir(name) / "validation.json").read_text(encoding="utf-8"))["cells"]

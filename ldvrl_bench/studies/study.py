@@ -155,6 +155,9 @@ def run_study(spec: StudySpec, out: Path, *, executor: SerialExecutor | RayExecu
             _say(log, f"{task['name']}: FAILED after {attempts} attempt{'s' if attempts != 1 else ''}: {error}")
 
         executor.run(todo, run_trial, on_done, on_failed)
+        store.log_run({"executor": executor.name, "address": getattr(executor, "address", None),
+                       "trials_run": len(todo), "trials_done_before": done, "wall_s": time.perf_counter() - t0,
+                       "budget": budget})
         states = trial_states(spec, store)
         if all(s["state"] == "done" for s in states):
             choice = select(spec, store)

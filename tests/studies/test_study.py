@@ -51,6 +51,9 @@ def test_a_killed_study_resumes_with_no_trial_lost_or_run_twice(tmp_path, monkey
     assert sorted(p.name for p in (tmp_path / "s" / "trials").iterdir()) == sorted(NAMES)  # each once
     again = run_study(spec, tmp_path / "s", executor=SerialExecutor(retries=0), log=False)
     assert calls == ["a-s0", "a-s1", "b-s0", "b-s0", "servo"] and again["counts"]["done"] == 4  # nothing redone
+    # every completed `study run` is logged (the killed one never finished): what each ran, on which executor
+    assert [(r["executor"], r["trials_run"], r["trials_done_before"]) for r in store.runs()] == \
+        [("serial", 2, 2), ("serial", 0, 4)]
     # the choice read validation only; the sealed split was read once, for the chosen candidate
     assert st["choice"]["split"] == "validation" and st["choice"]["chosen"] in ("a", "b")
     assert st["test"]["split"] == "test3" and st["test"]["candidate"] == st["choice"]["chosen"]
