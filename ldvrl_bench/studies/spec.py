@@ -154,8 +154,10 @@ class StudySpec:
             raise ValueError(f"--budget {budget!r} is not a budget of study {self.name!r}: "
                              f"choose one of {sorted(self.budgets) or ['(none declared)']}")
         b = self.budgets[budget]
-        train = dict(self.train, **({"episodes": b["episodes"]} if "episodes" in b else {}))
-        variants = tuple(replace(v, seeds=tuple(b["seeds"])) if "seeds" in b else v for v in self.variants)
+        episodes = {"episodes": b["episodes"]} if "episodes" in b else {}
+        train = dict(self.train, **episodes)
+        variants = tuple(replace(v, options={**v.options, **episodes},
+                                 seeds=tuple(b["seeds"]) if "seeds" in b else v.seeds) for v in self.variants)
         validate = replace(self.validate, episodes=b.get("validate_episodes", self.validate.episodes))
         test = None if self.test is None else replace(self.test, episodes=b.get("test_episodes", self.test.episodes))
         return replace(self, train=train, variants=variants, validate=validate, test=test)

@@ -22,6 +22,10 @@ def test_the_toy_spec_expands_to_its_trials_with_merged_options():
 def test_a_budget_overrides_episodes_seeds_and_judging():
     spec = parse_spec(TOY_SPEC).with_budget("tiny")
     assert spec.trial_names() == ["a-s5", "b-s5", "servo"] and spec.train["episodes"] == 1
+    assert [v.options["episodes"] for v in spec.variants] == [1, 1]  # what the trials train for
+    assert spec.validate.episodes == 3 and spec.test is not None and spec.test.episodes == 3  # not overridden
+    quick = load_spec(SPECS_DIR / "table2.toml").with_budget("quick")
+    assert {v.options["episodes"] for v in quick.variants} == {10} and quick.validate.episodes == 5
     assert parse_spec(TOY_SPEC).with_budget(None).trial_names() == ["a-s0", "a-s1", "b-s0", "servo"]
     with pytest.raises(ValueError, match=r"--budget 'full' is not a budget of study 'toy': choose one of \['tiny'\]"):
         parse_spec(TOY_SPEC).with_budget("full")
