@@ -237,8 +237,7 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
         res = evaluate([label] if kind == "run" else (), label if kind == "policy" else None, episodes=n_ep,
                        seeds=SEED_SETS[split], env=env, env_kwargs=overrides if kind == "policy" else None,
                        env_overrides=overrides if kind == "run" else None, wrappers=cond.wrappers,
-                       n_boot=n_boot, on_episode=None if on_episode is None else (
-                           lambda rec, c=cond.name: on_episode({**rec, "condition": c})))
+                       n_boot=n_boot, on_episode=_tagged(on_episode, cond.name))
         cell = {"policy": label, "condition": cond.name, "summary": res["pooled"],
                 "episodes": res["episodes"], "seconds": time.perf_counter() - t0}
         cells.append(cell)
@@ -256,6 +255,19 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
             "policies": [s for s, _ in sources], "env_overrides": base, "cells": cells,
             "pooled": pool_seeds(cells, {label: setting for label, kind in sources if kind == "run"
                                          if (setting := _setting_of(label)) is not None}, n_boot)}
+
+
+def _tagged(on_episode: Callable[[dict[str, Any]], None] | None,
+            condition: str) -> Callable[[dict[str, Any]], None] | None:
+    """``on_episode`` fed each record with its suite condition."""
+    if on_episode is None:
+        return None
+    callback = on_episode
+
+    def tagged(rec: dict[str, Any]) -> None:
+        callback({**rec, "condition": condition})
+
+    return tagged
 
 
 #: Columns of the suite table: (header, summary metric).
