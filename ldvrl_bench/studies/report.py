@@ -224,6 +224,20 @@ def write_report(spec: StudySpec, store: Store, spec_path: str) -> list[Path]:
     write_text_atomic(d / "report.md", content["markdown"])
     write_text_atomic(d / "report.html", markdown_to_html(content["markdown"], [] if png is None else
                                                           [("the candidates", png)], f"Study {spec.name}"))
+    trial_rows = []
+    for st in trial_states(spec, store):
+        rec = st.get("record") or {}
+        t, v = rec.get("training") or {}, (rec.get("validation") or {}).get("summary") or {}
+        trial_rows.append({"trial": st["name"], "state": st["state"], "attempts": rec.get("attempts"),
+                           "training_episodes": t.get("episodes"), "env_steps": t.get("global_step"),
+                           "training_wall_s": t.get("wall_s"), "training_mean_length": t.get("mean_length_last_50"),
+                           "validation_success": v.get("success_rate"), "validation_mean_length": v.get("mean_length")})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(trial_rows[0]))
+    w.writeheader()
+    w.writerows(trial_rows)
+    write_text_atomic(d / "trials.csv", buf.getvalue())
+    written.append(d / "trials.csv")
     if content["rows"]:
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=list(content["rows"][0]))
