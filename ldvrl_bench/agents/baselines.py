@@ -46,7 +46,9 @@ class ServoGains:
         close_in_height_px: fly forward while the box is shorter than this.
         hold_height_px: never fly forward once the box is this tall (hold instead).
         low_box_px: descend when the box centre is this far below the frame centre (and high above).
-        obstacle_depth_m: climb when anything but the target is nearer than this in the central window.
+        obstacle_depth_m: climb when anything but the target is nearer than this in the central window
+            (a pixel reading 0 m, or not finite, is no reading and is never an obstacle: see
+            :meth:`ServoPolicy._obstacle_ahead`).
         min_altitude_m: never descend below this altitude estimate (cannot be seen: kept via counting).
     """
 
@@ -60,7 +62,8 @@ class ServoGains:
 class ServoPolicy:
     """A hand-written visual-servo controller working only from the observation.
 
-    Rules, first match wins: climb if something other than the target is close ahead (depth);
+    Rules, first match wins: climb if something other than the target is close ahead (depth; a 0 m
+    pixel is a stereo camera's "no disparity" hole, not an obstacle);
     when the target is not visible, turn toward the side where it was last seen; turn toward the box
     centre when it is off-centre; descend when the box sits far below the centre; fly forward while the
     box is small; otherwise hold (hover).
@@ -105,6 +108,14 @@ class ServoPolicy:
         return int(Action.HOVER)
 
     def _obstacle_ahead(self, depth: np.ndarray, box: np.ndarray | None) -> bool:
+        """Whether a valid depth reading other than the target's is nearer than ``obstacle_depth_m``.
+
+        The window is the central half of the rows and third of the columns of the newest frame, less the
+        target's box (one pixel wider each side). A pixel reading 0 m (or NaN / inf) is no reading: stereo
+        depth cameras stream 0 for "no disparity" (ROS REP 118), as the suite's ``stereo-depth`` condition
+        does, and any user of one masks it before thresholding. With perfect depth (the renderer's nearest
+        reading is its near plane, above 0) this changes nothing.
+        """
         h, w = depth.shape
         win = depth[h // 4: 3 * h // 4, w // 3: 2 * w // 3].copy()
         if box is not None:  # the target itself is not an obstacle to climb over
@@ -112,7 +123,8 @@ class ServoPolicy:
             x0 = w // 3
             x1, y1, x2, y2 = (int(v) for v in box)
             win[max(0, y1 - y0 - 1): max(0, y2 - y0 + 1), max(0, x1 - x0 - 1): max(0, x2 - x0 + 1)] = np.inf
-        return bool(np.min(win) < self.gains.obstacle_depth_m)
+        valid = np.isfinite(win) & (win > 0.0)
+        return bool(np.any(win[valid] < self.gains.obstacle_depth_m))
 
 
 def make_policy(name: str, seed: int | None = 0, env: Any = None) -> RandomPolicy | ServoPolicy:
