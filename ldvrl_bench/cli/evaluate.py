@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ldvrl_bench.cli.options import threads_option, use_threads
 from ldvrl_runtime.configs import check_threads
 from ldvrl_runtime.errors import Interrupted, interruptible
 from ldvrl_runtime.fileio import check_new_file, output_lock
@@ -47,6 +48,7 @@ def evaluate(
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file (not with --suite: its "
                                "folder is resumed)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    threads: int = threads_option(),
     detector: str | None = typer.Option(None, help="Fly a runtime detector's box instead of the env's segmentation "
                                         "box: seg, yolov4-tiny or yolov4 (the shipped trained model when there is "
                                         "one). Outcomes stay judged on the true target.", rich_help_panel="Detector"),
@@ -72,6 +74,7 @@ def evaluate(
     from ldvrl_bench.runs.config import parse_assignments
     from ldvrl_runtime.provenance import result_record, write_json_atomic
 
+    threads = use_threads(threads)
     overrides = parse_assignments(env_set, "--env-set")
     detector_threads = check_threads(detector_threads, "--detector-threads")
     det_options = _detector_options(detector, detector_input, detector_backend, detector_onnx, detector_cfg,
@@ -82,7 +85,7 @@ def evaluate(
         if force:
             raise ValueError("--force does not apply with --suite: its --out folder is resumed, never replaced")
         _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json,
-                   condition or None)
+                   condition or None, threads=threads, progress=progress)
         return
     if condition:
         raise ValueError("--condition only applies with --suite")
@@ -101,7 +104,7 @@ def evaluate(
     if detector is not None:
         wrappers = (("detector_box", {"detector": detector, "on_episode": collected.append, **det_options}),)
     config: dict[str, Any] = {"runs": [str(r) for r in run], "policy": policy, "episodes": episodes, "seeds": seed_list,
-              "env": env, "n_boot": n_boot, "env_overrides": overrides}
+              "env": env, "n_boot": n_boot, "env_overrides": overrides, "threads": threads}
     if detector is not None:
         config["detector"] = {"name": detector, **dict(det_options)}
     finished: list[dict[str, Any]] = []
@@ -220,7 +223,7 @@ def _attach_detector_stats(res: dict[str, Any], collected: list[Any]) -> None:
 
 def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | None, seeds: str, split: str,
                env: str, overrides: dict[str, Any], out: Path | None, n_boot: int, as_json: bool,
-               only: list[str] | None = None) -> None:
+               only: list[str] | None = None, *, threads: int = 1, progress: bool = True) -> None:
     """``evaluate --suite``: every run and the baseline in every condition; the table, CSV and heat map."""
     from ldvrl_bench.evaluation.evaluate import POLICIES
     from ldvrl_bench.evaluation.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
@@ -257,7 +260,7 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
                f"{list(SEED_SETS[split])}); Ctrl-C to stop{', rerun to resume' if out else ''}", err=True)
     config: dict[str, Any] = {"suite": suite, "runs": [str(r) for r in run], "policy": policy, "episodes": n_ep,
                               "split": split, "seeds": list(SEED_SETS[split]), "env": env,
-                              "env_overrides": overrides, "n_boot": n_boot, "conditions": only}
+                              "env_overrides": overrides, "n_boot": n_boot, "conditions": only, "threads": threads}
     in_flight: list[dict[str, Any]] = []
 
     def on_episode(rec: dict[str, Any]) -> None:
@@ -269,7 +272,7 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
         try:
             res = run_suite(suite, runs=[str(r) for r in run], policies=[policy] if policy else [], episodes=n_ep,
                             split=split, env=env, env_overrides=overrides, n_boot=n_boot,
-                            out_dir=out, log=None, conditions=only, on_episode=on_episode)
+                            out_dir=out, log=None, conditions=only, on_episode=on_episode, progress=progress)
         except Interrupted as exc:
             if out is None:
                 raise exc.with_message(f"{len(in_flight)} episode(s) of the cell in flight not written "

@@ -7,8 +7,6 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from ldvrl_bench.runs.config import new_run_configs
-from ldvrl_bench.runs.rundir import resumed_run_configs
 from ldvrl_runtime.configs import check_threads
 from ldvrl_runtime.fileio import output_lock, remove_stale_temps
 
@@ -63,6 +61,8 @@ def train(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars (warm-up, episodes)."),
 ) -> None:
     """Train an agent; writes config.json, episodes.csv, tb/, checkpoints/, model.pt and summary.json."""
+    from ldvrl_bench.runs.config import new_run_configs
+    from ldvrl_bench.runs.rundir import resumed_run_configs
     from ldvrl_bench.training.loop import train as run_training
 
     cfg: AgentConfig

@@ -58,6 +58,7 @@ from ldvrl_runtime.detectors import Detection, SegMaskDetector
 from ldvrl_runtime.fileio import atomic_directory, check_new_folder
 from ldvrl_runtime.frames import INPUT_KINDS, quantize_depth
 from ldvrl_runtime.paths import portable_path, shipped_file
+from ldvrl_runtime.progress import JobProgress
 from ldvrl_runtime.provenance import result_record
 
 #: THE format tag of the manifest (the dataset contract).
@@ -586,9 +587,7 @@ def build_detect_dataset(cfg: DetectDatasetConfig, out: str | os.PathLike[str], 
     env_cfg = EnvConfig.from_dict(dict(cfg.env))
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=cfg.n, desc="dataset detect", unit="frame", dynamic_ncols=True)
+        bar = JobProgress("dataset detect", cfg.n, "frames")
     try:  # the card names no folder, so that the same config gives the same bytes wherever it is written
         command = regenerate_command(cfg)
     except ValueError:

@@ -24,6 +24,7 @@ from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.frames import obs_to_codes
 from ldvrl_runtime.io.recording import write_recording
+from ldvrl_runtime.progress import JobProgress
 from ldvrl_runtime.provenance import result_record
 from ldvrl_runtime.seeds import eval_env_seed
 
@@ -86,9 +87,7 @@ def record_episodes(model: str, out: str | os.PathLike[str], *, episodes: int = 
     episode_info: list[dict[str, Any]] = []
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=episodes, desc="record", unit="ep", dynamic_ncols=True)
+        bar = JobProgress("record", episodes, "episodes")
     try:
         for e in range(episodes):
             env_seed = eval_env_seed(seed, e)

@@ -31,6 +31,7 @@ from ldvrl_bench.sim.episodes import EpisodePolicy, ObservationPolicy, run_episo
 from ldvrl_bench.sim.wrappers import wrap
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.policy import Policy
+from ldvrl_runtime.progress import JobProgress
 from ldvrl_runtime.seeds import eval_env_seeds
 from ldvrl_runtime.stats import bootstrap_ci
 
@@ -161,9 +162,7 @@ def evaluate(runs: Sequence[str | Path] = (), policy: str | None = None, *, epis
     for name, build in sources:
         e, pol = build()
         if progress and bar is None:  # after the first build: a bad override fails before any bar is drawn
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=len(sources) * len(env_seeds), desc="evaluate", unit="ep", dynamic_ncols=True)
+            bar = JobProgress("evaluate", len(sources) * len(env_seeds), "episodes")
         recs = []
         try:
             for s in env_seeds:

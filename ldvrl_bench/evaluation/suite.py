@@ -35,6 +35,7 @@ from ldvrl_bench.sim.config import EnvConfig
 from ldvrl_bench.sim.envs import env_id
 from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic, write_text_atomic
+from ldvrl_runtime.progress import JobProgress
 from ldvrl_runtime.provenance import read_json_key
 from ldvrl_runtime.seeds import eval_env_seeds
 
@@ -164,7 +165,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
               env_overrides: dict[str, Any] | None = None, n_boot: int = 10_000,
               out_dir: Path | None = None, log: Any = None,
               conditions: Sequence[str] | None = None,
-              on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+              on_episode: Callable[[dict[str, Any]], None] | None = None,
+              progress: bool = False) -> dict[str, Any]:
     """Fly every policy (runs and baselines) in every condition of ``suite``.
 
     Args:
@@ -186,6 +188,8 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
             suite's own, e.g. the ablation's few validation conditions (``agents/ablation.py``).
         on_episode: called with each episode's record (with its "condition") as it finishes: what an
             interrupted suite keeps of the cell in flight.
+        progress: also show the episodes as they finish on ``log`` (``JobProgress``: a bar on a terminal,
+            else a line at least every ~10 s), since one cell can take minutes.
 
     Returns:
         {"suite", "split", "episodes", "conditions": [...], "policies": [...], "cells": [{"policy",
@@ -211,44 +215,64 @@ def run_suite(suite: str, *, runs: Sequence[str | Path] = (), policies: Sequence
     model_sha = {label: sha256_file(model_file_of(label)) for label, kind in sources if kind == "run"}
     cells: list[dict[str, Any]] = []
     total = len(sources) * len(suite_conds)
-    for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
-        reference = REFERENCE_ENV if _flies_tracking_env(label, kind, env) else {}  # the toy task has no axes
-        overrides = {**reference, **base, **cond.env_overrides}
-        # the effective overrides are in the key: a cell flown under other rules is flown again, not kept
-        key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
-               "env_overrides": base, "condition_env": overrides, "n_boot": n_boot,
-               "model_sha256": model_sha.get(label)}
-        cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
-        if cell_file is not None and cell_file.is_file():
-            try:
-                done = json.loads(cell_file.read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise ValueError(f"{cell_file} is not a complete suite cell ({exc}); delete it to fly that "
-                                 f"cell again") from None
-            if not isinstance(done, dict):
-                raise ValueError(f"{cell_file} is not a suite cell (a JSON object with key and cell); delete it "
-                                 f"to fly that cell again")
-            if done.get("key") == json.loads(json.dumps(key, default=str)):
-                cells.append(done["cell"])
-                if stream:
-                    print(f"[{k}/{total}] {label} / {cond.name}: done before, kept", file=stream, flush=True)
-                continue
-        t0 = time.perf_counter()
-        res = evaluate([label] if kind == "run" else (), label if kind == "policy" else None, episodes=n_ep,
-                       seeds=SEED_SETS[split], env=env, env_kwargs=overrides if kind == "policy" else None,
-                       env_overrides=overrides if kind == "run" else None, wrappers=cond.wrappers,
-                       n_boot=n_boot, on_episode=_tagged(on_episode, cond.name))
-        cell = {"policy": label, "condition": cond.name, "summary": res["pooled"],
-                "episodes": res["episodes"], "seconds": time.perf_counter() - t0}
-        cells.append(cell)
-        if cell_file is not None:
-            cell_file.parent.mkdir(parents=True, exist_ok=True)
-            write_json_atomic(cell_file, {"key": key, "cell": cell})
-        if stream:
-            s = res["pooled"]
-            lo, hi = s["success_rate_ci95"]
-            print(f"[{k}/{total}] {label} / {cond.name}: success {s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] "
-                  f"({n_ep} ep, {cell['seconds']:.0f} s)", file=stream, flush=True)
+    bar = JobProgress(f"suite {suite}", total * n_ep, "episodes", stream=stream) if progress and stream else None
+
+    def say(line: str) -> None:
+        if bar is not None:
+            bar.note(line)
+        else:
+            print(line, file=stream, flush=True)
+
+    def finished(record: dict[str, Any]) -> None:
+        if bar is not None:
+            bar.update(1)
+        if on_episode is not None:
+            on_episode(record)
+
+    try:
+        for k, ((label, kind), cond) in enumerate(((s, c) for s in sources for c in suite_conds), start=1):
+            reference = REFERENCE_ENV if _flies_tracking_env(label, kind, env) else {}  # the toy task has no axes
+            overrides = {**reference, **base, **cond.env_overrides}
+            # the effective overrides are in the key: a cell flown under other rules is flown again, not kept
+            key = {"policy": label, "condition": cond.name, "episodes": n_ep, "split": split, "env": env,
+                   "env_overrides": base, "condition_env": overrides, "n_boot": n_boot,
+                   "model_sha256": model_sha.get(label)}
+            cell_file = None if out_dir is None else out_dir / "cells" / f"{_slug(label)}__{cond.name}.json"
+            if cell_file is not None and cell_file.is_file():
+                try:
+                    done = json.loads(cell_file.read_text())
+                except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                    raise ValueError(f"{cell_file} is not a complete suite cell ({exc}); delete it to fly that "
+                                     f"cell again") from None
+                if not isinstance(done, dict):
+                    raise ValueError(f"{cell_file} is not a suite cell (a JSON object with key and cell); delete it "
+                                     f"to fly that cell again")
+                if done.get("key") == json.loads(json.dumps(key, default=str)):
+                    cells.append(done["cell"])
+                    if stream:
+                        say(f"[{k}/{total}] {label} / {cond.name}: done before, kept")
+                    if bar is not None:
+                        bar.update(n_ep)
+                    continue
+            t0 = time.perf_counter()
+            res = evaluate([label] if kind == "run" else (), label if kind == "policy" else None, episodes=n_ep,
+                           seeds=SEED_SETS[split], env=env, env_kwargs=overrides if kind == "policy" else None,
+                           env_overrides=overrides if kind == "run" else None, wrappers=cond.wrappers,
+                           n_boot=n_boot, on_episode=_tagged(finished, cond.name))
+            cell = {"policy": label, "condition": cond.name, "summary": res["pooled"],
+                    "episodes": res["episodes"], "seconds": time.perf_counter() - t0}
+            cells.append(cell)
+            if cell_file is not None:
+                cell_file.parent.mkdir(parents=True, exist_ok=True)
+                write_json_atomic(cell_file, {"key": key, "cell": cell})
+            if stream:
+                s = res["pooled"]
+                lo, hi = s["success_rate_ci95"]
+                say(f"[{k}/{total}] {label} / {cond.name}: success {s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] "
+                    f"({n_ep} ep, {cell['seconds']:.0f} s)")
+    finally:
+        if bar is not None:
+            bar.close()
     return {"suite": suite, "split": split, "episodes": n_ep, "seeds": list(SEED_SETS[split]),
             "conditions": [{"name": c.name, "description": c.description, "env_overrides": c.env_overrides,
                             "wrappers": [list(w) for w in c.wrappers]} for c in suite_conds],

@@ -55,6 +55,7 @@ from ldvrl_runtime.detectors.yolo_layout import YoloLayout
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic, write_text_atomic
 from ldvrl_runtime.frames import INPUT_KINDS, dequantize_depth
 from ldvrl_runtime.paths import portable_path
+from ldvrl_runtime.progress import JobProgress
 from ldvrl_runtime.provenance import result_record
 
 PRECISIONS = ("bf16", "fp32")
@@ -341,9 +342,7 @@ def train_detector(cfg: DetectorTrainConfig, out: str | os.PathLike[str], *, res
         writer = SummaryWriter(log_dir=str(run / "tb"), purge_step=step if resume else None)
     bar: Any = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, initial=step, desc=f"train-detector {cfg.input_kind}", unit="batch", dynamic_ncols=True)
+        bar = JobProgress(f"train-detector {cfg.input_kind}", total, "batches", initial=step)
     model.train()
     wh = (cfg.width, cfg.height)
     try:

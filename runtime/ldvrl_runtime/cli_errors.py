@@ -19,6 +19,7 @@ this lives in the group's ``main``, ``typer.testing.CliRunner`` sees exactly wha
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -33,11 +34,40 @@ from ldvrl_runtime.fileio import disk_full_message, is_disk_full
 if TYPE_CHECKING:
     from typer._click.exceptions import UsageError as ClickUsageError
 
-__all__ = ["CommandFailure", "OneLineErrorsCommand", "OneLineErrorsGroup", "UsageError", "exit_code_for"]
+__all__ = ["EXTRA_OF_MODULE", "CommandFailure", "OneLineErrorsCommand", "OneLineErrorsGroup", "UsageError",
+           "exit_code_for", "missing_extra_message"]
 
 USAGE_EXIT = 2
 FAILURE_EXIT = 1
 INTERRUPT_EXIT = 130
+
+
+#: The extra that installs each optional top-level module a command may import (pyproject.toml's
+#: ``[project.optional-dependencies]``); the base install is the runtime's alone (numpy, OpenCV, ONNX Runtime).
+EXTRA_OF_MODULE = {
+    "torch": "train", "onnx": "train", "tensorboard": "train", "tqdm": "train", "pycocotools": "train",
+    "pybullet": "sim", "pybullet_data": "sim", "gymnasium": "sim", "PIL": "sim", "matplotlib": "sim",
+    "rosbags": "ros", "pymavlink": "mavlink", "serial": "mavlink", "zmq": "zmq", "ray": "ray", "mavsdk": "mavsdk",
+    "ultralytics": "ultralytics", "torchvision": "ultralytics", "hypothesis": "dev", "pytest": "dev",
+}
+
+
+def missing_extra_message(exc: ModuleNotFoundError) -> str | None:
+    """The one line for an optional module that is not installed (naming the extra), else None.
+
+    A command imports its heavy dependencies inside the function that needs them, so a base install runs
+    every ``--help`` and fails only the command that needs, say, torch: with this line rather than a traceback.
+    """
+    top = (exc.name or "").split(".")[0]
+    extra = EXTRA_OF_MODULE.get(top)
+    if extra is None:
+        return None
+    # Most toolkit commands need both the simulator and torch: name both when both are missing, so that one
+    # install fixes the command rather than a second error after the first.
+    other = {"sim": ("train", "torch"), "train": ("sim", "gymnasium")}.get(extra)
+    if other is not None and importlib.util.find_spec(other[1]) is None:
+        extra = ",".join(sorted((extra, other[0])))
+    return f"this command needs {top}, which is not installed: pip install 'ldvrl-bench[{extra}]'"
 
 
 def exit_code_for(exc: BaseException) -> int | None:
@@ -100,6 +130,12 @@ class _OneLineErrors:
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             sys.exit(INTERRUPT_EXIT)
+        except ModuleNotFoundError as e:
+            missing = missing_extra_message(e)
+            if missing is None:
+                raise
+            typer.echo(f"error: {missing}", err=True)
+            sys.exit(USAGE_EXIT)
         except Exception as e:
             if is_disk_full(e):
                 where = getattr(e, "filename", None) or "a file"
