@@ -103,6 +103,22 @@ def slow_precision_warning(precision: str, flags: frozenset[str] | None = None) 
             "update runs ~8x slower than fp32 here (docs/agents.md, speed); pass --precision fp32")
 
 
+def choose_precision(preset: str, given: str | None = None, flags: frozenset[str] | None = None,
+                     what: str = "the preset") -> tuple[str, str | None]:
+    """The update precision for this CPU, and the line that says so when it is not ``preset``'s.
+
+    An explicit ``given`` (``--precision``) wins. Otherwise bf16 is kept only where the CPU does bfloat16 in
+    hardware (AVX512-BF16 or AMX: -27% per update); elsewhere it runs ~8x slower than fp32 (1.5 s vs 0.19 s
+    per update on an AVX2 EPYC), so fp32 is chosen and a line says why. The choice lands in the run's config.
+    """
+    if given is not None:
+        return given, None
+    if preset == "bf16" and not native_bf16(flags):
+        return "fp32", (f"precision: fp32 ({what}'s bf16 needs hardware bfloat16 (AVX512-BF16 or AMX), which "
+                        f"this CPU lacks: ~8x slower per update here; --precision bf16 forces it)")
+    return preset, None
+
+
 def make_adam(params: Any, lr: float, eps: float, fused: bool = True) -> torch.optim.Adam:
     """Adam; ``fused`` uses the fused CPU kernel (same update rule, ~10 ms less per update here)."""
     return torch.optim.Adam(params, lr=lr, eps=eps, fused=fused)

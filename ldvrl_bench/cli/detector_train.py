@@ -17,7 +17,8 @@ def train_detector(
     batch: int = typer.Option(32, min=1, help="Images per optimiser step."),
     lr: float = typer.Option(2e-3, min=0.0, help="AdamW peak learning rate (warm-up, then cosine)."),
     seed: int = typer.Option(0, min=0, help="Seed of the initial weights, anchors, shuffles and augmentation."),
-    precision: str = typer.Option("bf16", help="bf16 (CPU bfloat16 autocast, default) or fp32."),
+    precision: str | None = typer.Option(None, help="bf16 (CPU bfloat16 autocast) or fp32 [default: bf16 where the "
+                                                    "CPU has hardware bf16, else fp32]."),
     train_limit: int | None = typer.Option(None, min=1, help="Use only the first N train frames (budget)."),
     checkpoint_every: int = typer.Option(50, min=0, help="Also checkpoint every N batches within an epoch."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
@@ -49,11 +50,17 @@ def train_detector(
         return
     if arch != "yolov4-tiny":
         raise ValueError(f"--arch {arch!r}: choose yolov4-tiny, {', '.join(ULTRALYTICS_ARCHS)}")
+    from ldvrl_bench.agents.common import choose_precision, slow_precision_warning
     from ldvrl_bench.yolo.train import DetectorTrainConfig
     from ldvrl_bench.yolo.train import train_detector as run_training
 
+    if not resume:  # a resumed run keeps its own config.json
+        precision, note = choose_precision("bf16", precision, what="the detector's default")
+        for line in (note, slow_precision_warning(precision)):
+            if line is not None:
+                typer.echo(line, err=True)
     cfg = DetectorTrainConfig(data=str(data), input_kind=input_kind, epochs=epochs, batch=batch, lr=lr, seed=seed,
-                              precision=precision, train_limit=train_limit, checkpoint_every=checkpoint_every)
+                              precision=precision or "bf16", train_limit=train_limit, checkpoint_every=checkpoint_every)
     if not resume:
         from ldvrl_bench.yolo.data import read_manifest
 

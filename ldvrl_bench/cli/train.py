@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,7 +45,9 @@ def train(
                                           "or domain-random-obstacles (the same with 20-80 obstacles)."),
     agent_set: list[str] = typer.Option([], "--set", help="Agent config field, KEY=VALUE or network.KEY=VALUE "
                                                           "(repeatable), e.g. --set learning_rate=1e-4."),
-    precision: str | None = typer.Option(None, help="Override the preset's update precision: fp32 or bf16."),
+    precision: str | None = typer.Option(None, help="Update precision: fp32 or bf16 [default: the preset's where "
+                                                    "the CPU has hardware bf16, else fp32]. With --resume: switch "
+                                                    "the rest of the run."),
     checkpoint_every: int | None = typer.Option(None, min=1, help="Checkpoint every N episodes (default 25)."),
     snapshot_every: int | None = typer.Option(None, min=0, help="Also keep the policy as snapshots/model-EPISODE.pt "
                                                                 "every N episodes (a multiple of "
@@ -54,7 +57,8 @@ def train(
                                                          "machine; 2 is ~1.8x faster per update on an idle "
                                                          "2-core one)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint with "
-                                                        "its saved configs (only --episodes may change)."),
+                                                        "its saved configs (only --episodes and --precision may "
+                                                        "change)."),
     force: bool = typer.Option(False, "--force", help="Write into an existing --out folder that is not a run."),
     tensorboard: bool | None = typer.Option(None, "--tensorboard/--no-tensorboard",
                                             help="Write TensorBoard logs (default on)."),
@@ -62,7 +66,7 @@ def train(
 ) -> None:
     """Train an agent; writes config.json, episodes.csv, tb/, checkpoints/, model.pt and summary.json."""
     from ldvrl_bench.runs.config import new_run_configs
-    from ldvrl_bench.runs.rundir import resumed_run_configs
+    from ldvrl_bench.runs.rundir import done_episodes, resumed_run_configs
     from ldvrl_bench.training.loop import train as run_training
 
     cfg: AgentConfig
@@ -71,21 +75,32 @@ def train(
     if resume:
         given = {"--algo": algo, "--encoder": encoder, "--input": input_kind, "--preset": preset, "--seed": seed,
                  "--env": env, "--env-set": env_set or None, "--env-preset": env_preset,
-                 "--set": agent_set or None, "--precision": precision,
+                 "--set": agent_set or None,
                  "--checkpoint-every": checkpoint_every, "--snapshot-every": snapshot_every, "--threads": threads,
                  "--tensorboard": tensorboard,
                  "--force": force or None}
         conflicts = [k for k, v in given.items() if v is not None]
         if conflicts:
             raise ValueError(f"--resume continues {out} with its saved configs: {', '.join(conflicts)} would be "
-                             f"ignored; drop {'it' if len(conflicts) == 1 else 'them'} (only --episodes may change)")
+                             f"ignored; drop {'it' if len(conflicts) == 1 else 'them'} (only --episodes and "
+                             f"--precision may change)")
         rc, cfg = resumed_run_configs(out, episodes)
+        done = done_episodes(out)
+        if done >= rc.episodes:
+            typer.echo(f"{out} is finished: {done} of {rc.episodes} episodes done; pass --episodes N with N > {done} "
+                       f"to train it further")
+            return
+        if precision is not None and precision != cfg.precision:
+            before, cfg = cfg.precision, replace(cfg, precision=precision)  # the config checks the value first
+            typer.echo(f"precision: {before} until episode {done}, {precision} from here on (the "
+                       f"checkpoint's weights and Adam state are fp32: only the update's autocast changes)", err=True)
     else:
         _check_out(out, force)
         rc, cfg = new_run_configs(algo=algo, encoder=encoder, input_kind=input_kind, preset=preset,
                                   episodes=episodes, seed=seed, env=env, env_set=env_set, env_preset=env_preset,
                                   agent_set=agent_set, precision=precision, checkpoint_every=checkpoint_every,
-                                  snapshot_every=snapshot_every, threads=threads, tensorboard=tensorboard)
+                                  snapshot_every=snapshot_every, threads=threads, tensorboard=tensorboard,
+                                  on_note=lambda line: typer.echo(line, err=True))
     from ldvrl_bench.agents.common import slow_precision_warning
 
     slow = slow_precision_warning(cfg.precision)

@@ -6,11 +6,12 @@ its field (an unknown name or a bad value is one ValueError naming it).
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from ldvrl_bench import ENV_ID
+from ldvrl_bench.agents.common import choose_precision
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.registry import ALGORITHMS, ALGOS, AgentConfig
 from ldvrl_bench.sim.config import EnvConfig, RewardConfig
@@ -174,10 +175,15 @@ def new_run_configs(*, algo: str | None = None, encoder: str | None = None, inpu
                     env: str | None = None, env_set: Sequence[str] = (), env_preset: str | None = None,
                     agent_set: Sequence[str] = (), precision: str | None = None, checkpoint_every: int | None = None,
                     snapshot_every: int | None = None, threads: int | None = None,
-                    tensorboard: bool | None = None) -> tuple[RunConfig, AgentConfig]:
+                    tensorboard: bool | None = None, cpu_flags: frozenset[str] | None = None,
+                    on_note: Callable[[str], None] | None = None) -> tuple[RunConfig, AgentConfig]:
     """The configs of a new training run from ``ldvrl-bench train``'s options (None: the default), merged in
     one order: the algorithm's preset, then ``--set`` (``agent_set``), ``--encoder`` and ``--precision``; the
     env preset's kwargs and wrappers, then ``--env-set``. Every value is type-checked against its field.
+
+    Without ``--precision`` (or ``--set precision=``), the precision is the one for this CPU
+    (``choose_precision``: a preset's bf16 becomes fp32 without hardware bfloat16, read from ``cpu_flags`` or
+    /proc/cpuinfo); ``on_note`` gets the line saying so.
 
     Raises:
         ValueError: naming the bad option or value (an unknown algorithm, preset, field or env preset, a
@@ -195,6 +201,11 @@ def new_run_configs(*, algo: str | None = None, encoder: str | None = None, inpu
         overrides["network.encoder"] = encoder
     if precision is not None:
         overrides["precision"] = precision
+    chosen, note = choose_precision(cfg.precision, overrides.get("precision"), cpu_flags,
+                                    f"the {preset or 'paper'} preset")
+    overrides["precision"] = chosen
+    if note is not None and on_note is not None:
+        on_note(note)
     cfg = apply_agent_overrides(cfg, overrides)
     env_kwargs: dict[str, Any] = {}
     wrappers: tuple[tuple[str, dict[str, Any]], ...] = ()

@@ -16,7 +16,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -249,7 +249,9 @@ def _check_same_run(saved: dict[str, Any], rc: RunConfig, cfg: AgentConfig, spec
     """ValueError unless the run in ``out`` was started with these configs (the episode budget may grow)."""
     theirs_rc, theirs_cfg = saved_configs(saved)
     pairs = {"run": (asdict(theirs_rc) | {"episodes": None}, asdict(rc) | {"episodes": None}),
-             "agent": (theirs_cfg, cfg), "frame_spec": (config_from_dict(FrameSpec, saved["frame_spec"]), spec)}
+             # the precision may switch on resume: weights and Adam state are fp32 either way
+             "agent": (replace(theirs_cfg, precision=cfg.precision), cfg),
+             "frame_spec": (config_from_dict(FrameSpec, saved["frame_spec"]), spec)}
     for key, (theirs, mine) in pairs.items():
         if theirs != mine:
             raise ValueError(f"cannot resume {out}: its {key} config differs from this one ({out / 'config.json'})")
@@ -336,6 +338,14 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
     if saved is not None:
         _check_same_run(saved, rc, agent_config, spec, out)
         rows = _restore(s, out)
+        if "precision_switches" in saved:
+            record["precision_switches"] = saved["precision_switches"]
+        before = saved["agent"].get("precision")
+        if before != agent_config.precision:  # the run's config says which episodes ran in which precision
+            record["precision_switches"] = [*saved.get("precision_switches", []), {
+                "episode": s.loop["episode"], "from": before, "to": agent_config.precision}]
+            write_json_atomic(out / "config.json", result_record(f"train-{rc.algo}", {"status": "resumed"},
+                                                                 config=record, seed=rc.seed))
     else:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out / "config.json", result_record(f"train-{rc.algo}", {"status": "started"},

@@ -229,3 +229,39 @@ def test_train_warns_in_one_line_when_bf16_has_no_hardware_here(tmp_path, monkey
     monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx2"}))
     fp32 = runner.invoke(app, ["train", "--out", str(tmp_path / "fp32"), "--episodes", "1", *TINY])
     assert fp32.exit_code == 0 and "warning: precision" not in fp32.output
+
+
+def test_the_tuned_preset_trains_in_fp32_without_hardware_bf16_and_says_so(tmp_path, monkeypatch):
+    import ldvrl_runtime.provenance as prov
+
+    monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx2"}))
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "t"), "--preset", "tuned", "--episodes", "1", *TINY])
+    assert res.exit_code == 0, res.output
+    assert [line for line in res.output.splitlines() if line.startswith("precision:")] == [
+        "precision: fp32 (the tuned preset's bf16 needs hardware bfloat16 (AVX512-BF16 or AMX), which this CPU "
+        "lacks: ~8x slower per update here; --precision bf16 forces it)"]
+    assert json.loads((tmp_path / "t" / "config.json").read_text())["config"]["agent"]["precision"] == "fp32"
+    monkeypatch.setattr(prov, "cpu_flags", lambda: frozenset({"avx2", "amx_bf16"}))
+    res = runner.invoke(app, ["train", "--out", str(tmp_path / "h"), "--preset", "tuned", "--episodes", "1", *TINY])
+    assert res.exit_code == 0 and "precision:" not in res.output, res.output
+    assert json.loads((tmp_path / "h" / "config.json").read_text())["config"]["agent"]["precision"] == "bf16"
+
+
+def test_a_resumed_run_may_switch_precision_and_a_finished_one_says_it_is_finished(tmp_path):
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["train", "--out", str(out), "--episodes", "2", "--checkpoint-every", "1",
+                               "--precision", "bf16", *TINY]).exit_code == 0
+    res = runner.invoke(app, ["train", "--out", str(out), "--resume", "--no-progress"])
+    assert res.exit_code == 0
+    assert res.output.strip().splitlines()[-1] == (f"{out} is finished: 2 of 2 episodes done; pass --episodes N "
+                                                   f"with N > 2 to train it further")
+    res = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "3", "--precision", "fp32",
+                              "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert ("precision: bf16 until episode 2, fp32 from here on (the checkpoint's weights and Adam state are fp32: "
+            "only the update's autocast changes)") in res.output.splitlines()
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["agent"]["precision"] == "fp32"
+    assert cfg["precision_switches"] == [{"episode": 2, "from": "bf16", "to": "fp32"}]
+    bad = runner.invoke(app, ["train", "--out", str(out), "--resume", "--episodes", "4", "--precision", "fp8"])
+    assert one_line_error(bad).startswith("error:") and "fp8" in one_line_error(bad)
