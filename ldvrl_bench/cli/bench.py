@@ -12,6 +12,7 @@ from rich.table import Table
 
 from ldvrl_bench.cli.bench_deploy import pipeline_cmd, quantize_cmd
 from ldvrl_bench.cli.detect import detect
+from ldvrl_bench.cli.options import threads_option, use_threads
 from ldvrl_runtime.fileio import check_new_file
 from ldvrl_runtime.provenance import result_record, write_json_atomic
 
@@ -41,8 +42,10 @@ def env_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print the result record as JSON."),
     out: Path | None = typer.Option(None, help="Also write the result record to this JSON file."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+    threads: int = threads_option(),
 ) -> None:
     """Env steps/s and frames/s, and the bare renderer's frames/s on the same scene and poses."""
+    threads = use_threads(threads)
     from ldvrl_bench.bench.env_bench import bench_env
     from ldvrl_bench.sim import EnvConfig
 
@@ -50,7 +53,7 @@ def env_cmd(
         check_new_file(out, force=force)
     cfg = EnvConfig()
     res = bench_env(steps=steps, seed=seed, config=cfg, obs_mode=obs_mode)
-    if _emit("bench-env", res, {"env": cfg.to_dict(), "obs_mode": obs_mode}, seed, out, as_json):
+    if _emit("bench-env", res, {"env": cfg.to_dict(), "obs_mode": obs_mode, "threads": threads}, seed, out, as_json):
         return
     t = Table(title=f"env throughput ({res['steps']} steps, obs_mode={obs_mode})")
     for col in ("steps/s", "frames/s", "renderer frames/s", "env/renderer", "env RSS MB"):
@@ -76,6 +79,7 @@ def mavlink_cmd(
 ) -> None:
     """The closed loop over MAVLink (UDP, the sim as the vehicle) vs in-process on the same env seeds: success
     of each, whether every action matched, and the frame -> set-point latency the link adds."""
+    threads = use_threads(threads)
     import sys
 
     from ldvrl_bench.bench.mavlink import markdown, run_mavlink_bench, write_outputs
@@ -122,8 +126,10 @@ def replay_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     out: Path | None = typer.Option(None, help="Also write the result record to this JSON file."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+    threads: int = threads_option(),
 ) -> None:
     """Replay-buffer memory (bytes held, RSS growth) and sample throughput for a full buffer."""
+    threads = use_threads(threads)
     from ldvrl_bench.bench.update import bench_replay
 
     if out is not None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from ldvrl_bench.cli.options import use_threads
 from ldvrl_runtime.fileio import check_new_folder
 
 
@@ -36,6 +37,7 @@ def pipeline_cmd(
 ) -> None:
     """Time one tracking decision (5 frames in, action out) for each pipeline of the paper's Fig. 1, on ONNX
     Runtime and torch eager, with per-stage latency and this CPU's floor. Networks are untrained (latency only)."""
+    threads = use_threads(threads)
     from ldvrl_bench.bench.pipeline import PipelineTiming, pipeline_rows, run_pipeline_bench, write_outputs
     from ldvrl_runtime.provenance import result_record
 
@@ -86,6 +88,7 @@ def quantize_cmd(
 ) -> None:
     """int8 (static QDQ, calibrated on recorded states; dynamic), fp16 and bf16 variants of the policy beside fp32:
     latency on one decision and action agreement with fp32 on held-out recorded states."""
+    threads = use_threads(threads)
     from ldvrl_bench.bench.quantize import run_quantize
     from ldvrl_runtime.paths import shipped_file
     from ldvrl_runtime.provenance import result_record, write_json_atomic

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from ldvrl_bench.cli.options import threads_option, use_threads
 from ldvrl_runtime.cli_errors import UsageError
 
 dataset_app = typer.Typer(no_args_is_help=True, help="Recorded simulator frames (depth, RGB, seg, box).")
@@ -20,8 +21,10 @@ def record(
     seed: int = typer.Option(0, min=0, help="env.reset seed of the first episode (then seed+1...)."),
     policy: str = typer.Option("servo", help="servo (keeps the target in view) or random."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+    threads: int = threads_option(),
 ) -> None:
     """Fly the simulator with a reference policy and record the newest frame of each observation."""
+    threads = use_threads(threads)
     from ldvrl_bench.bench.frames_sample import load_sample, record_sample
     from ldvrl_runtime.fileio import check_new_file
 
@@ -60,8 +63,10 @@ def episodes(
     rgb: bool = typer.Option(False, "--rgb", help="Also store the RGB frames (about 3x the size)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    threads: int = threads_option(),
 ) -> None:
     """Record full 5-frame observations, boxes, actions (and a DQN's Q-values) for `ldvrl-run --source FILE`."""
+    threads = use_threads(threads)
     from ldvrl_bench.data.episodes import record_episodes
 
     res = record_episodes(model, out, episodes=n_episodes, seed=seed, rgb=rgb, force=force, progress=progress)
@@ -81,9 +86,11 @@ def detect(
                                       "Default: n // 100 within [3, 60]."),
     stride: int = typer.Option(2, min=1, help="Flights keep the newest frame of every k-th decision."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    threads: int = threads_option(),
 ) -> None:
     """Render a YOLO + COCO detection dataset of the target: random poses and servo / DQN flights, labelled
     from the segmentation mask (the env's box), split train/val/test by world (datasets/README.md)."""
+    threads = use_threads(threads)
     from ldvrl_bench.data.detect import DetectDatasetConfig, build_detect_dataset
     from ldvrl_runtime.frames import INPUT_KINDS
 
@@ -108,9 +115,11 @@ def bag(
     rgb: bool = typer.Option(True, "--rgb/--no-rgb", help="Also write the colour frames."),
     storage: str = typer.Option("mcap", help="Storage of a bag folder: mcap or sqlite3 (a file's suffix decides)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+    threads: int = threads_option(),
 ) -> None:
     """Fly the simulator with ldvrl-run's tracker and write its frames and actions as a ROS 2 bag; replay it
     with `ldvrl-run --model MODEL --source OUT` (agreement with the recorded actions)."""
+    threads = use_threads(threads)
     from ldvrl_bench.data.bag import record_bag
 
     res = record_bag(model, out, episodes=n_episodes, seed=seed, depth_encoding=depth_encoding, rgb=rgb,

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from ldvrl_bench.cli.options import threads_option, use_threads
+
 
 def export(
     run: Path = typer.Option(..., "--run", help="Training run directory (its model.pt) or a .pt model file."),
@@ -24,9 +26,11 @@ def export(
                                                "action agreement, see docs/deployment.md)."),
     min_agreement: float = typer.Option(0.99, help="Action agreement with torch a reduced precision needs."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    threads: int = threads_option(),
 ) -> None:
     """Export the Q-network to ONNX (the runtime's contract: named inputs, dynamic batch, metadata), check it
     against torch on recorded states, and write it with a sidecar manifest (sha256, parity figures)."""
+    threads = use_threads(threads)
     from ldvrl_bench.models.export import export_model
 
     res = export_model(run, out, force=force, n_states=states, seed=seed, tolerance=tolerance, states_from=states_from,

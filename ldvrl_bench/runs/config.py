@@ -201,9 +201,9 @@ def new_run_configs(*, algo: str | None = None, encoder: str | None = None, inpu
         overrides["network.encoder"] = encoder
     if precision is not None:
         overrides["precision"] = precision
-    chosen, note = choose_precision(cfg.precision, overrides.get("precision"), cpu_flags,
-                                    f"the {preset or 'paper'} preset")
-    overrides["precision"] = chosen
+    update_precision, note = choose_precision(cfg.precision, overrides.get("precision"), cpu_flags,
+                                              f"the {preset or 'paper'} preset")
+    overrides["precision"] = update_precision
     if note is not None and on_note is not None:
         on_note(note)
     cfg = apply_agent_overrides(cfg, overrides)

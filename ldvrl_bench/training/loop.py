@@ -331,7 +331,7 @@ def train(run_config: RunConfig, agent_config: AgentConfig, out_dir: str | os.Pa
     # n-step returns are a DQN option (DQNConfig.n_step); every other config samples one-step transitions
     replay = ReplayBuffer(agent_config.buffer_size, spec, action_shape=agent.action_shape,
                           n_step=getattr(agent_config, "n_step", 1), gamma=agent_config.gamma)
-    record = {"run": rc.to_dict(), "agent": agent_config.to_dict(), "env": env_config_dict(env),
+    record: dict[str, Any] = {"run": rc.to_dict(), "agent": agent_config.to_dict(), "env": env_config_dict(env),
               "frame_spec": spec.to_dict()}
     fields = csv_fields(agent.exploration_name)
     s = _Session(rc, env, agent, replay, _new_loop_state())
