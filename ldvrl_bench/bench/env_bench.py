@@ -7,9 +7,9 @@ import time
 from typing import Any
 
 import numpy as np
-import pybullet as p
 
 from ldvrl_bench.sim import EnvConfig, TrackingEnv
+from ldvrl_bench.sim.quiet_pybullet import pybullet as p
 from ldvrl_bench.sim.world import view_matrix
 from ldvrl_runtime.provenance import rss_bytes
 

@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from ldvrl_bench.sim.path import TargetPath
+from ldvrl_bench.sim.quiet_pybullet import pybullet as p
 
 OBSTACLE_KINDS = ("box", "cylinder", "sphere", "tree")
 
