@@ -65,6 +65,8 @@ class Policy(Protocol):
 
 #: How to (re)create an exported policy, quoted in errors about a model file.
 EXPORT_HINT = "ldvrl-bench export --run weights/dqn-depth-stack.pt --out {path}"
+#: Suffixes of PyTorch model files (``train``'s model.pt, snapshots): refused with the export command.
+TORCH_SUFFIXES = (".pt", ".pth")
 
 
 class OnnxPolicy:
@@ -98,6 +100,9 @@ class OnnxPolicy:
             raise ValueError(f"model file not found: {p}; export one with `{hint}`")
         if p.stat().st_size == 0:
             raise ValueError(f"model file {p} is empty (0 bytes); export it again with `{hint}`")
+        if p.suffix in TORCH_SUFFIXES:  # a training run's model: the runtime serves its ONNX export only
+            raise ValueError(f"{p} is a PyTorch model; the runtime serves ONNX: export it first with "
+                             f"`ldvrl-bench export --run {p} --out {p.with_suffix('.onnx')}`")
         check_not_pointer(p, "an ONNX model", hint)
         opts = session_options(intra_op_threads=intra_op_threads, allow_spinning=allow_spinning)
         self.file_check = verify_model_file(p, hint)

@@ -83,6 +83,15 @@ def test_missing_file(tmp_path):
         OnnxPolicy(tmp_path / "nope.onnx")
 
 
+def test_a_torch_model_is_answered_with_the_export_command(tmp_path):
+    pt = tmp_path / "model.pt"
+    pt.write_bytes(b"PK\x03\x04 a torch zip")
+    with pytest.raises(ValueError) as err:
+        OnnxPolicy(pt)
+    assert str(err.value) == (f"{pt} is a PyTorch model; the runtime serves ONNX: export it first with "
+                              f"`ldvrl-bench export --run {pt} --out {tmp_path / 'model.onnx'}`")
+
+
 def test_empty_file(tmp_path):
     assert "is empty (0 bytes)" in _bad(tmp_path, b"")
 
