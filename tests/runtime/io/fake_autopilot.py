@@ -2,7 +2,8 @@
 
 It beats a HEARTBEAT (component 1) at ``heartbeat_hz`` once a client has spoken, records every
 message it receives with its ``time.monotonic()`` receive time, and answers MAV_CMD_DO_SET_MODE with
-a COMMAND_ACK (and then shows the mode in its heartbeat) when told to.
+a COMMAND_ACK (and then shows the mode in its heartbeat) when told to. ``others`` are further system ids
+that beat on the same link (a shared radio: another vehicle's autopilot), each with its own heartbeat.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ class FakeAutopilot:
         self.heartbeat_period = 1.0 / heartbeat_hz
         self.mode_result = mode_result
         self.beating = True
+        self.system = system
+        self.others: list[int] = []  # other vehicles' autopilots on this link: they beat even when we do not
         self.received: list[Received] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -64,9 +67,12 @@ class FakeAutopilot:
         next_beat = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if self.beating and self.conn.clients and now >= next_beat:
-                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR if self.mav_type == QUADROTOR
-                                             else self.mav_type, self.autopilot, 1 | 128, self.custom_mode, 4)
+            if self.conn.clients and now >= next_beat:
+                for sysid in ([self.system] if self.beating else []) + list(self.others):
+                    self.conn.mav.srcSystem = sysid
+                    self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR if self.mav_type == QUADROTOR
+                                                 else self.mav_type, self.autopilot, 1 | 128, self.custom_mode, 4)
+                self.conn.mav.srcSystem = self.system
                 next_beat = now + self.heartbeat_period
             msg = self.conn.recv_match(blocking=True, timeout=0.002)
             if msg is None or msg.get_type() == "BAD_DATA":

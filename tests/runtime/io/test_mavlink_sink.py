@@ -240,6 +240,34 @@ def test_heartbeat_loss_stops_streaming_and_the_next_call_raises(ap, caplog):
         sink.close()
 
 
+def test_on_a_shared_link_only_the_locked_vehicle_keeps_the_link_alive_or_is_targeted():
+    """Two autopilots on one link (system 42, locked at the handshake; system 43 starts beating later): 43's
+    heartbeats never re-target the set-points, and when 42 goes silent they do not keep the link alive."""
+    fake = FakeAutopilot(system=42)
+    sink = open_sink(fake, heartbeat_timeout_s=0.3, frame_timeout_s=5.0)
+    try:
+        assert sink.vehicle["system"] == 42
+        fake.others = [43]
+        sink.tick(1.0)
+        sink.send(FORWARD, 1.0, 6)
+        assert fake.wait_for(lambda r: r.type == "SET_POSITION_TARGET_LOCAL_NED" and r.msg.vx == 2.0)
+        time.sleep(0.3)  # three of 43's beats (10 Hz) reach the sink while 42 still beats
+        assert sink.lost is None and sink.vehicle["system"] == 42
+        fake.beating = False  # 42 goes silent; 43 beats on
+        deadline = time.monotonic() + 2.0
+        while sink.lost is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert sink.lost is not None, "another system's heartbeats kept the link alive"
+        assert sink.lost.startswith("autopilot heartbeat lost: none for ")
+        sent = fake.setpoints()
+        assert sent and {(r.msg.target_system, r.msg.target_component) for r in sent} == {(42, 1)}
+        assert {r.msg.get_srcSystem() for r in sent} == {42}  # the companion speaks as part of vehicle 42
+        assert sink.vehicle["system"] == 42
+    finally:
+        sink.close()
+        fake.close()
+
+
 def test_no_heartbeat_within_the_wait_is_one_failure_line():
     fake = FakeAutopilot()
     fake.beating = False
