@@ -192,6 +192,32 @@ def test_a_30_fps_video_is_subsampled_to_0_1_s_and_fitted_to_the_spec(tmp_path):
     assert events[-1].length == 1 and src.describe()["frames_read"] == 15
 
 
+@pytest.mark.parametrize("stuck_ms", [0.0, 250.0, -1.0, float("nan")])
+def test_a_video_whose_clock_does_not_advance_is_timed_from_its_fps(tmp_path, monkeypatch, stuck_ms):
+    """A container whose CAP_PROP_POS_MSEC never moves (or is unusable): frame i is at i / fps. At 20 fps
+    (1 / fps = 0.05 s, not the 0.1 s frame period) the 0.1 s grid keeps video frames 0, 2, 4, 6, 8."""
+    real = cv2.VideoCapture
+
+    class StuckClock:
+        def __init__(self, *args):
+            self._cap = real(*args)
+
+        def get(self, prop):
+            return stuck_ms if prop == cv2.CAP_PROP_POS_MSEC else self._cap.get(prop)
+
+        def __getattr__(self, name):
+            return getattr(self._cap, name)
+
+    monkeypatch.setattr(cv2, "VideoCapture", StuckClock)
+    src = VideoFileSource(write_video(tmp_path / "v.avi", 10, fps=20.0), FrameSpec(width=32, height=18))
+    assert src.fps == 20.0
+    frames = frames_of(list(src))
+    # times count from the first frame (a stuck 250 ms reads as 0)
+    np.testing.assert_allclose([f.timestamp_s for f in frames], [0.0, 0.1, 0.2, 0.3, 0.4], atol=1e-6)
+    np.testing.assert_allclose([float(f.rgb.mean()) for f in frames], [0, 16, 32, 48, 64], atol=2.0)
+    assert src.describe()["frames_read"] == 10
+
+
 def test_a_missing_or_corrupt_video_is_refused(tmp_path):
     with pytest.raises(ValueError, match="video file not found"):
         VideoFileSource(tmp_path / "none.mp4", SPEC)
