@@ -11,7 +11,8 @@ Variants (each an ONNX file made from the fp32 export, with ONNX Runtime's own t
   (ORT's own ``MatMulNBitsQuantizer`` needs ``onnx_ir``, not a dependency);
 * ``int8-static-qdq``: static int8, QDQ format (QuantizeLinear/DequantizeLinear pairs that ORT fuses
   into int8 kernels), per-channel weights, activations calibrated (MinMax) on recorded states;
-* ``int8-static-qop``: the same calibration in the QOperator format (QLinearConv, QLinearMatMul);
+* ``int8-static-qop``: the same calibration in the QOperator format (QLinearConv, QGemm);
+  both static variants quantise the weight-holding ops only (:data:`STATIC_OPS`);
 * ``int8-dynamic``: dynamic int8 everywhere (weights int8, activation scales computed per call;
   convolutions become ConvInteger);
 * ``int8-dynamic-fc``: dynamic int8 on the fully connected layers only (MatMul/Gemm): they hold 98% of
@@ -42,6 +43,11 @@ from ldvrl_runtime.timing import TimingResult, time_callable
 
 VARIANTS = ("fp32", "int8-blockwise-fc", "int8-static-qdq", "int8-static-qop", "int8-dynamic", "int8-dynamic-fc",
             "fp16", "bf16")
+#: The ops the static variants quantise: the ones that hold the weights. ORT's default list also takes the
+#: ensemble's vote (Less, Where, Concat of the members' Q-values): the calibrator then logs a 9-line protobuf
+#: dump of the boolean ``/Less_output_0`` it cannot quantise, and the QOperator format fails to load ("Invalid
+#: model with unknown initializers/tensors {'/Concat_output_0'}").
+STATIC_OPS = ("Conv", "MatMul", "Gemm")
 #: Action agreement with fp32 a variant needs to be recommended.
 AGREEMENT_TARGET = 0.99
 #: Seeds of the calibration and held-out episodes (disjoint episode sets: ``seed * 1000 + k``).
@@ -123,7 +129,8 @@ def make_variant(name: str, fp32: Path, out: Path, calib: tuple[np.ndarray, np.n
         if name.startswith("int8-static"):
             fmt = QuantFormat.QDQ if name.endswith("qdq") else QuantFormat.QOperator
             quantize_static(str(pre), str(out), _Reader(frames_name, *calib), quant_format=fmt, per_channel=True,
-                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                            op_types_to_quantize=list(STATIC_OPS))
         elif name == "int8-dynamic":
             quantize_dynamic(str(pre), str(out), weight_type=QuantType.QInt8)
         elif name == "int8-dynamic-fc":

@@ -133,3 +133,28 @@ def test_cli_missing_model_is_one_line(tmp_path):
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == [f"error: --model {tmp_path / 'none.onnx'} does not exist (export one "
                                              "with `ldvrl-bench export`)"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["int8-static-qop", "int8-static-qdq"])
+def test_the_shipped_models_static_variants_load_and_calibrate_without_a_warning(variant, tmp_path, caplog):
+    """The shipped policy is an ensemble whose vote (Less, Where, Concat) ORT's default op list tried to quantise:
+    a 9-line protobuf dump in the log for both formats, and a QOperator model ORT refused to load."""
+    import logging
+
+    import onnxruntime as ort
+
+    from ldvrl_bench.bench.quantize import make_variant
+    from ldvrl_runtime.paths import shipped_file
+
+    model = shipped_file("dqn.onnx")
+    rng = np.random.default_rng(0)
+    calib = (rng.random((4, 5, 72, 128), dtype=np.float32), rng.random((4, 4), dtype=np.float32))
+    with caplog.at_level(logging.WARNING):
+        out = make_variant(variant, model, tmp_path / f"{variant}.onnx", calib, "depth_frames")
+    assert [r.getMessage()[:60] for r in caplog.records if r.levelno >= logging.WARNING] == []
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    feed = {"depth_frames": calib[0][:1], "bounding_box": calib[1][:1]}
+    q = sess.run(["q_values"], feed)[0]
+    q32 = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"]).run(["q_values"], feed)[0]
+    assert q.shape == q32.shape == (1, 8) and np.isfinite(q).all()
