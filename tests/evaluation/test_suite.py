@@ -271,6 +271,36 @@ def test_env_set_on_a_run_through_the_cli():
     assert "EnvConfig.n_obstacles" in msg and "lots" in msg
 
 
+def test_a_conditions_own_setting_wins_over_a_colliding_env_set(monkeypatch):
+    """``--env-set n_obstacles=30`` sits under every condition's own overrides: obstacles-x2 still flies 80, the
+    as-trained cells fly 30; the non-colliding max_steps=3 (success_steps=2 to fit) reaches every cell. For a run and a baseline alike."""
+    import ldvrl_bench.evaluation.evaluate as ev
+
+    flown: list[tuple[int, int]] = []
+    real = ev.make_env
+
+    def spy(*args, **kwargs):
+        env = real(*args, **kwargs)
+        cfg = env.unwrapped.config
+        flown.append((cfg.n_obstacles, cfg.max_steps))
+        return env
+
+    monkeypatch.setattr(ev, "make_env", spy)
+    model = str(shipped_file("dqn-depth-stack.pt"))
+    res = runner.invoke(app, ["evaluate", "--suite", "generalisation", "--condition", "obstacles-x2",
+                              "--condition", "as-trained", "--run", model, "--policy", "servo", "--episodes", "1",
+                              "--env-set", "n_obstacles=30", "--env-set", "max_steps=3", "--env-set", "success_steps=2",
+                              "--n-boot", "100",
+                              "--no-progress", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output[res.output.index("{"):])
+    cells = [(c["policy"], c["condition"]) for c in out["cells"]]
+    assert cells == [(model, "obstacles-x2"), (model, "as-trained"), ("servo", "obstacles-x2"),
+                     ("servo", "as-trained")]
+    assert flown == [(80, 3), (30, 3), (80, 3), (30, 3)]
+    assert all(c["summary"]["mean_length"] <= 3 for c in out["cells"])
+
+
 def test_domain_random_preset_trains_two_episodes(tmp_path):
     from ldvrl_bench.runs.config import TRAINING_PRESETS
 
