@@ -142,6 +142,9 @@ def _print_summary(s: dict[str, Any], title: str) -> None:
     t.add_row("mean episode length", f"{s['mean_length']:.1f}")
     if s["agreement"] is not None:
         t.add_row("agreement with recorded actions", f"{s['agreement']:.4f} of {s['compared_decisions']}")
+        if s["agreement"] < 1.0:  # the recording's uint8 depth codes, not a fault: say so where it is read
+            t.add_row("", "expected below 1: the recording keeps uint8 depth codes (+-0.04 m), which flip "
+                          "near-tie decisions (docs/runtime.md, recordings)")
     for name, v in s["stages"].items():
         t.add_row(f"{name} p50 / p99 ms", f"{v['p50_ms']:.3f} / {v['p99_ms']:.3f}")
     faults = {k: v for k, v in s["faults"].items() if v}

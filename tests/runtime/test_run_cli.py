@@ -52,6 +52,8 @@ def test_the_table_summary_names_each_figure(files):
     for text in ("success rate (recording)", "0.500", "agreement with recorded actions", "0.7500 of 4",
                  "infer p50 / p99 ms", "frame faults", "none"):
         assert text in res.stdout
+    assert " ".join(res.stdout.replace("│", " ").split()).count("expected below 1: the recording keeps uint8 "
+                                                                  "depth codes") == 1
 
 
 def test_the_jsonl_sink_gets_every_command_then_the_failsafe(files, tmp_path):
