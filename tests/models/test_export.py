@@ -147,6 +147,36 @@ def test_action_agreement_counts_by_hand():
                    "disagreements_outside_ties": 1}
 
 
+@pytest.mark.parametrize(("other_row", "ok", "near_ties", "outside"), [
+    # the reference's best two differ by 0.5e-4 (a near-tie under tol 1e-4): a flip within |dQ| <= tol is
+    # float noise on equally good actions, accepted
+    ([1.00003, 1.00001, 0.0], True, 1, 0),
+    # the same flip with |dQ| 1.2e-4 > tol: refused on |dQ| alone
+    ([1.00003, 0.99993, 0.0], False, 1, 0),
+])
+def test_parity_accepts_a_flip_on_a_near_tie_within_the_tolerance(monkeypatch, other_row, ok, near_ties, outside):
+    ref = np.array([[1.0, 1.00005, 0.0], [0.0, 0.0, 3.0]], np.float64)
+    other = np.array([other_row, [0.0, 0.0, 3.0]], np.float64)
+    monkeypatch.setattr(ex, "torch_q_values", lambda net, frames, bbox: ref)
+    monkeypatch.setattr(ex, "ort_q_values", lambda session, frames, bbox: other)
+    res = ex.parity(None, None, np.zeros((2, 1)), np.zeros((2, 4)), tolerance=1e-4)
+    assert res["ok"] is ok
+    assert (res["argmax_disagreements"], res["near_ties"], res["disagreements_outside_ties"]) == (1, near_ties,
+                                                                                                   outside)
+
+
+def test_parity_refuses_a_flip_outside_a_near_tie_even_when_max_dq_is_within_the_tolerance(monkeypatch):
+    """Best two 1.5e-4 apart (not a tie under tol 1e-4), each moved 0.9e-4 towards the other: max |dQ| passes,
+    the argmax flips on a state where one action is better: refused."""
+    ref = np.array([[1.0, 1.00015, 0.0], [0.0, 0.0, 3.0]], np.float64)
+    other = np.array([[1.00009, 1.00006, 0.0], [0.0, 0.0, 3.0]], np.float64)
+    monkeypatch.setattr(ex, "torch_q_values", lambda net, frames, bbox: ref)
+    monkeypatch.setattr(ex, "ort_q_values", lambda session, frames, bbox: other)
+    res = ex.parity(None, None, np.zeros((2, 1)), np.zeros((2, 4)), tolerance=1e-4)
+    assert res["max_abs_dq"] == pytest.approx(0.9e-4, abs=1e-9) and res["max_abs_dq"] <= 1e-4
+    assert (res["ok"], res["near_ties"], res["disagreements_outside_ties"]) == (False, 0, 1)
+
+
 # ------------------------------------------------------------------------------------------ CLI errors
 
 
