@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ldvrl_bench.cli.options import threads_option, use_threads
+from ldvrl_bench.cli.options import plural, threads_option, use_threads
 from ldvrl_runtime.configs import check_threads
 from ldvrl_runtime.errors import Interrupted, interruptible
 from ldvrl_runtime.fileio import check_new_file, output_lock
@@ -95,8 +95,8 @@ def evaluate(
     seed_list = parse_seeds(seeds)
     total = (len(run) + (1 if policy else 0)) * episodes * len(seed_list)
     if total > ANNOUNCE_EPISODES:
-        typer.echo(f"evaluate: running {total:,} episodes ({episodes} per source and seed, {len(seed_list)} "
-                   f"seed(s)); Ctrl-C to stop", err=True)
+        typer.echo(f"evaluate: running {plural(total, 'episode')} ({episodes} per source and seed, "
+                   f"{plural(len(seed_list), 'seed')}); Ctrl-C to stop", err=True)
     if out is not None:
         check_new_file(out, force=force)
     collected: list[Any] = []
@@ -143,7 +143,7 @@ def _report(res: dict[str, Any], config: dict[str, Any], collected: list[Any], d
         typer.echo(json.dumps(flat, indent=2))
         return
     pooled = res["pooled"]
-    t = Table(title=f"evaluation: {', '.join(config['runs']) or policy} ({pooled['episodes']} episodes)")
+    t = Table(title=f"evaluation: {', '.join(config['runs']) or policy} ({plural(pooled['episodes'], 'episode')})")
     t.add_column("metric")
     t.add_column("mean", justify="right")
     t.add_column("95% CI", justify="right")
@@ -256,7 +256,7 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
             raise ValueError(f"--out {out} is a non-empty folder that holds no suite cells: choose a new folder")
     n_ep = episodes or default_episodes
     n_cells = (len(run) + (1 if policy else 0)) * len(conditions)
-    typer.echo(f"evaluate --suite {suite}: {n_cells} cells x {n_ep} episodes ({split} seeds "
+    typer.echo(f"evaluate --suite {suite}: {plural(n_cells, 'cell')} x {plural(n_ep, 'episode')} ({split} seeds "
                f"{list(SEED_SETS[split])}); Ctrl-C to stop{', rerun to resume' if out else ''}", err=True)
     config: dict[str, Any] = {"suite": suite, "runs": [str(r) for r in run], "policy": policy, "episodes": n_ep,
                               "split": split, "seeds": list(SEED_SETS[split]), "env": env,

@@ -1,4 +1,4 @@
-"""Options several commands share, spelled and applied in one place: ``--threads``.
+"""Options several commands share, spelled and applied in one place (``--threads``), and ``plural``.
 
 The thread policy: every command that runs torch or ONNX Runtime takes ``--threads`` (default 1 intra-op
 thread per process, as ``train`` does) and applies it before its first tensor op. One thread per process is
@@ -38,3 +38,8 @@ def use_threads(n: int) -> int:
 
         set_torch_threads(n)
     return n
+
+
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``n`` and ``word`` in the number it takes: "1 cell", "4 cells", "1 episode", "2 batches" (``many``)."""
+    return f"{n:,} {word if n == 1 else (many or word + 's')}"
