@@ -112,7 +112,13 @@ def _read_success(d: Path) -> list[str]:
 
 
 def _read_yolo(d: Path) -> list[str]:
-    return _suite_lines(d / "suite.json", lambda s: f"{Path(s).name} with YOLOv4-tiny (RGB) boxes")
+    out = []
+    for name, label in (("seg", "segmentation-mask box"), ("yolo", "YOLOv4-tiny (RGB) box")):
+        s = _json(d / f"{name}.json")["pooled"]
+        lo, hi = s["success_rate_ci95"]
+        out.append(f"the shipped model with the {label}, its training distribution, {s['episodes']} episodes: success "
+                   f"{s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}], mean length {s['mean_length']:.1f}")
+    return out
 
 
 def _read_study(d: Path) -> list[str]:
@@ -182,9 +188,10 @@ def items(budget: str, executor: str, address: str | None) -> list[Item]:
         Item("yolo-loop", "The YOLO framework in the loop (the paper's alternative, never flown there)",
              "YOLOv4-tiny is the detector for a UAV without a segmentation camera; the paper times it, it does "
              "not fly with it",
-             (("evaluate", "--suite", "generalisation", "--condition", "as-trained", "--run", shipped, "--detector",
-               "yolov4-tiny", "--detector-input", "rgb", "--split", "test2", "--episodes", "10" if quick else "50",
-               "--out", "{dir}", "--no-progress"),), _read_yolo),
+             tuple(("evaluate", "--run", shipped, *det, "--episodes", "10" if quick else "50", "--seeds", "0",
+                    "--out", f"{{dir}}/{name}.json", "--no-progress")
+                   for name, det in (("seg", ()), ("yolo", ("--detector", "yolov4-tiny", "--detector-input", "rgb")))),
+             _read_yolo),
         Item("table2", "Table 2: the centre-band threshold 25%-60%",
              "50% is best: mean episode length 34.50 steps (25%: 21.25, 30%: 24.73, 35%: 25.32, 40%: 28.91, "
              "45%: 27.28, 55%: 32.13, 60%: 28.91)",
@@ -304,7 +311,7 @@ def write_report(out: Path, all_items: list[Item], budget: str) -> None:
                 if line.strip():
                     split = json.loads(line)["split"]
                     looks[split] = looks.get(split, 0) + 1
-    reads = {"success": "test2", "yolo-loop": "test2"}
+    reads = {"success": "test2"}
     for name, split in reads.items():
         if (out / "items" / name / ITEM_FILE).is_file():
             looks[split] = looks.get(split, 0) + 1
