@@ -31,6 +31,32 @@ def test_affine_moves_clips_and_drops_boxes():
     np.testing.assert_allclose(affine_boxes(edge, m, 128, 72, 9.0), np.zeros((0, 5)))  # below min 9 px
 
 
+class _TopDraws:
+    """A generator stand-in: every probability check passes, every uniform draw is its upper bound."""
+
+    def random(self) -> float:
+        return 0.0
+
+    def uniform(self, low: float, high: float) -> float:
+        return high
+
+
+def test_a_zoomed_and_shifted_box_near_the_bottom_edge_is_clipped_to_the_frame_height():
+    """A 128 x 72 frame (wider than high, so a clip to the width in y would let the box out): zoom 1.5 about
+    the centre and shift +10 % of each side: x' = 1.5 x - 19.2, y' = 1.5 y - 10.8 (tx = 12.8 - 32, ty = 7.2 - 18)."""
+    cfg = AugmentConfig(flip_p=0.0, affine_p=1.0, scale=0.5, translate=0.1, min_box_px=2.0, hue=0.0,
+                        saturation=0.0, value=0.0)
+    bottom = np.array([[0, 40, 40, 60, 60]], dtype=np.float32)  # y 40..60 -> 49.2..79.2: past the bottom (72)
+    _, boxes = augment(_rgb(), bottom, "rgb", _TopDraws(), cfg)
+    np.testing.assert_allclose(boxes, [[0, 40.8, 49.2, 70.8, 72.0]], atol=1e-4)
+    m = np.array([[1.0, 0, 0.0], [0, 1.0, 10.0]])  # shifted 10 px down only
+    np.testing.assert_allclose(affine_boxes(np.array([[0, 5, 55, 20, 70]], np.float32), m, 128, 72, 2.0),
+                               [[0, 5, 65, 20, 72]])
+    # shifted 70 px down: y 5..8 -> 75..78, 0 px high inside the frame: dropped, never kept below it
+    assert affine_boxes(np.array([[0, 5, 5, 20, 8]], np.float32), np.array([[1.0, 0, 0], [0, 1.0, 70.0]]),
+                        128, 72, 2.0).shape == (0, 5)
+
+
 def test_no_augment_is_the_plain_normalisation():
     img = _rgb()
     out, boxes = augment(img, BOX, "rgb", np.random.default_rng(0), NO_AUGMENT)
