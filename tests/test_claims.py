@@ -34,9 +34,9 @@ import hashlib
 import json
 import re
 import subprocess
-import tomllib
 
 import pytest
+import tomllib
 from claims import CHECKED_DOCS, REGISTRY, ROOT, Claim, Registry, in_triple, load, mismatches, numbers, uncovered
 from test_docs_results import citations
 
@@ -69,8 +69,8 @@ def _covered_by_sections(doc: str, text: str, registry: Registry, pending: list[
     left = set()
     for m in uncovered(doc, text, registry):
         where, rest = m.split(": ", 1)
-        _, line_no, col = where.rsplit(":", 2)
-        left.add((int(line_no), int(col), rest.split("  |")[0]))
+        _, line_no, column = where.rsplit(":", 2)
+        left.add((int(line_no), int(column), rest.split("  |")[0]))
     stated = {v for c in registry.claims if doc in c.stated_in for v in (c.value, *(c.ci or ()))}
     pending_lines = {i for i, line in enumerate(lines, 1) for p in pending
                      if p["doc"] == doc and p["text"] in line}
@@ -144,7 +144,8 @@ def test_every_pending_line_is_still_in_its_doc() -> None:
 def test_numbers_are_read_as_documented() -> None:
     text = ("a 0.96 [0.90, 1.00] b 0.71. `--env-set x=2.0` 5.1-5.3 ms (x0.130) 2,746,856 99.8% speed-2.0 14 runs\n"
             "```\n0.55\n```\n[f](docs/results/a-1.5/x.json)")
-    assert [t for _, _, t in numbers(text)] == ["0.96", "0.90", "1.00", "0.71", "5.1", "5.3", "0.130", "2,746,856", "99.8"]
+    want = ["0.96", "0.90", "1.00", "0.71", "5.1", "5.3", "0.130", "2,746,856", "99.8"]
+    assert [t for _, _, t in numbers(text)] == want
 
 
 def test_a_planted_mismatch_is_caught() -> None:
