@@ -191,6 +191,46 @@ def test_flight_labels_are_the_envs_own_boxes():
     assert any(fr.box is not None for fr in frames)
 
 
+def test_every_frame_is_rendered_in_its_splits_world_the_dqn_flights_included(monkeypatch):
+    """Every frame, of every source, is captured in the World built from the seed it is filed under. The
+    shipped DQN was trained with a new world per episode (world_seed None): its flights must still be flown in
+    the split's world, which the annotations alone (filed from the loop's seed) would not show."""
+    import inspect
+
+    import ldvrl_bench.data.detect as detect
+    import ldvrl_bench.sim.env as sim_env
+
+    real_world, real_run, real_poses = sim_env.World, detect.run_episode, detect.random_pose_frames
+
+    class SeededWorld(real_world):
+        def __init__(self, *args, **kwargs):
+            self.built_from_seed = inspect.signature(real_world).bind(*args, **kwargs).arguments["seed"]
+            super().__init__(*args, **kwargs)
+
+    rendered: list[tuple[str, int]] = []  # (source, the seed of the World each frame came from)
+
+    def run_episode(env, policy, seed, *, on_reset, on_step):
+        before = len(on_reset.taken)
+        out = real_run(env, policy, seed, on_reset=on_reset, on_step=on_step)
+        rendered.extend([(on_reset.source, env.world.built_from_seed)] * (len(on_reset.taken) - before))
+        return out
+
+    def random_pose_frames(world, *args, **kwargs):
+        for fr in real_poses(world, *args, **kwargs):
+            rendered.append(("random_pose", world.built_from_seed))
+            yield fr
+
+    monkeypatch.setattr(sim_env, "World", SeededWorld)
+    monkeypatch.setattr(detect, "run_episode", run_episode)
+    monkeypatch.setattr(detect, "random_pose_frames", random_pose_frames)
+    filed: list[tuple[str, str, int]] = []
+    made = detect.generate_frames(TINY, lambda split, ws, fr: filed.append((split, fr.source, ws)))
+    ws = made["world_seeds"]
+    assert filed == [(s, src, ws[s][0]) for s in SPLITS
+                     for src in ("random_pose", "random_pose", "servo_flight", "dqn_flight")]
+    assert rendered == [(src, w) for _, src, w in filed]
+
+
 def test_empty_poses_never_show_the_target(tmp_path):
     cfg = DetectDatasetConfig(n=9, seed=0, worlds=3, servo_fraction=0, dqn_fraction=0, empty_fraction=1.0,
                               occluded_fraction=0.0, distance_m=(2.0, 2.0), inputs=("rgb",))
