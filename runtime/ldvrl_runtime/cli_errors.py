@@ -20,6 +20,7 @@ this lives in the group's ``main``, ``typer.testing.CliRunner`` sees exactly wha
 from __future__ import annotations
 
 import importlib.util
+import shutil
 import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -101,12 +102,34 @@ def _parser_message(e: ClickUsageError) -> str:
     return msg
 
 
+#: Below this many terminal columns ``--help`` is click's plain layout: Rich's option table (Typer's panels)
+#: then cuts long option names and defaults with an ellipsis (``--frame-timeout…`` for two different options).
+RICH_HELP_MIN_COLUMNS = 110
+
+
+def plain_help_when_narrow(command: Any, columns: int | None = None) -> bool:
+    """Give ``command`` and every command under it click's plain help layout (wrapped, never truncated) when the
+    terminal is narrower than :data:`RICH_HELP_MIN_COLUMNS`; True when it did."""
+    if columns is None:
+        columns = shutil.get_terminal_size().columns
+    if columns >= RICH_HELP_MIN_COLUMNS:
+        return False
+    todo = [command]
+    while todo:
+        cmd = todo.pop()
+        if hasattr(cmd, "rich_markup_mode"):
+            cmd.rich_markup_mode = None
+        todo.extend(getattr(cmd, "commands", {}).values())
+    return True
+
+
 class _OneLineErrors:
     """Mixin: run the click command non-standalone and print errors as one line."""
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True, windows_expand_args: bool = True,
              **extra: Any) -> Any:
+        plain_help_when_narrow(self)
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,  # type: ignore[misc]
                               standalone_mode=False, windows_expand_args=windows_expand_args, **extra)
