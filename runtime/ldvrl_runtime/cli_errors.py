@@ -133,7 +133,9 @@ class _OneLineErrors:
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,  # type: ignore[misc]
                               standalone_mode=False, windows_expand_args=windows_expand_args, **extra)
-        except _click.exceptions.NoArgsIsHelpError:  # a bare group: its help is already shown
+        except _click.exceptions.NoArgsIsHelpError as e:  # a bare group: Rich has printed its help, plain has not
+            if e.format_message().strip():
+                typer.echo(e.format_message())
             sys.exit(USAGE_EXIT)
         except _click.exceptions.UsageError as e:
             hint = ""
