@@ -157,7 +157,8 @@ def update_cmd(
     min_time: float = typer.Option(3.0, min=0.1, max=600.0, help="updates: seconds of timed updates per variant."),
     threads: int = typer.Option(1, min=1, max=256, help="options: torch threads."),
     calls: int = typer.Option(120, min=5, max=100_000, help="options: timed calls per variant."),
-    out: Path | None = typer.Option(None, help="Write the result record to this JSON file (a new file)."),
+    out: Path | None = typer.Option(None, help="Write the result record to this JSON file (a new file, or --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Where a training step's time goes: env step, action selection, replay sampling, gradient update."""
     from ldvrl_bench.bench import update
@@ -166,7 +167,7 @@ def update_cmd(
     if what not in kinds:
         raise ValueError(f"--what {what!r} is not one of {', '.join(kinds)}")
     if out is not None:
-        check_new_file(out, force=False)
+        check_new_file(out, force=force)
     if what == "checkpoint":
         res = update.bench_checkpoint()
     elif what == "options":

@@ -99,7 +99,8 @@ def eval_detector(
     size: str = typer.Option("128x96", help="Network input WxH, a multiple of 32 (128x72 frames are padded)."),
     conf: float = typer.Option(0.001, min=0.0, max=1.0, help="Score threshold: low, so that AP sees every score."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON (map50, map50_95, provenance)."),
-    out: Path | None = typer.Option(None, help="Also write the JSON result to this file (never overwritten)."),
+    out: Path | None = typer.Option(None, help="Also write the JSON result to this file (a new file, or --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """COCO mAP@0.5 and mAP@0.5:0.95 (pycocotools) of a YOLO on one split of a detection dataset.
@@ -114,7 +115,7 @@ def eval_detector(
     from ldvrl_runtime.provenance import result_record
 
     if out is not None:
-        check_new_file(out, force=False)
+        check_new_file(out, force=force)
     if input_kind is not None and input_kind not in ("rgb", "depth"):
         raise UsageError(f"--input must be rgb or depth, got {input_kind!r}")
     net_size = parse_size(size)

@@ -8,6 +8,9 @@ from pathlib import Path
 
 import typer
 
+from ldvrl_runtime.detectors.model_files import sidecar_path
+from ldvrl_runtime.fileio import check_outputs
+
 
 def train_detector(
     data: Path = typer.Option(..., "--data", help="Detection dataset folder (`ldvrl-bench dataset detect --out`)."),
@@ -112,12 +115,17 @@ def ship_detector(
 
 def darknet_detector(
     onnx: Path = typer.Option(..., "--onnx", help="A shipped detector ONNX file (weights/NAME.onnx)."),
-    out: Path | None = typer.Option(None, "--out", help="Destination .weights (default: <cache>/yolo/NAME.weights)."),
+    out: Path | None = typer.Option(None, "--out", help="Destination .weights (default: <cache>/yolo/NAME.weights, "
+                                    "THE cache entry the OpenCV backend reads, refreshed in place)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out .weights and its sidecar "
+                                                      "(NAME.weights.manifest.json)."),
 ) -> None:
     """Regenerate the darknet .weights (for OpenCV DNN, with weights/NAME.cfg) from a shipped detector ONNX."""
     from ldvrl_bench.yolo.ship import darknet_from_onnx
 
-    if out is not None and out.suffix != ".weights":
-        raise ValueError(f"--out {out} must end in .weights")
+    if out is not None:
+        if out.suffix != ".weights":
+            raise ValueError(f"--out {out} must end in .weights")
+        check_outputs([("--out", out, "file"), ("--out's sidecar", sidecar_path(out), "file")], force=force)
     path = darknet_from_onnx(onnx, out)
     typer.echo(f"{path} (cfg: {onnx.with_suffix('.cfg')})")

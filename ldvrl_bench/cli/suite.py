@@ -18,7 +18,8 @@ suite_app = typer.Typer(no_args_is_help=True, help="Suite records: choose a mode
 def choose(
     record: list[Path] = typer.Option(..., "--record", help="A validation suite.json (repeat to add conditions "
                                                              "or snapshots)."),
-    out: Path | None = typer.Option(None, help="Write the table and the choice as JSON here (refused if it exists)."),
+    out: Path | None = typer.Option(None, help="Write the table and the choice as JSON here (a new file, or --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
 ) -> None:
     """Choose a run's model on validation seeds: the highest mean success over the conditions, ties broken by
     the highest lowest success, then by the highest mean return.
@@ -28,10 +29,9 @@ def choose(
     on them (docs/generalisation.md, "Seeds").
     """
     from ldvrl_bench.evaluation.selection import choice_record, markdown, read_suite_records, score_table
-    from ldvrl_runtime.fileio import write_json_atomic
+    from ldvrl_runtime.fileio import check_outputs, write_json_atomic
 
-    if out is not None and out.exists():
-        raise ValueError(f"--out {out} exists: choose a new path")
+    check_outputs([("--out", out, "file")], force=force)
     records = read_suite_records(record, ("cells", "conditions", "split"))
     conditions, rows = score_table(records)
     if out is not None:
@@ -45,8 +45,10 @@ def pool(
     record: list[Path] = typer.Option(..., "--record", help="A suite.json (repeatable)."),
     setting: list[str] = typer.Option(..., "--setting", help="LABEL=RUN,RUN[,...]: two or more runs that are "
                                                              "seeds of one setting (repeatable)."),
-    out: Path = typer.Option(..., help="Output folder (must not hold pooled.md / pooled.json yet)."),
+    out: Path = typer.Option(..., help="Output folder (must not hold pooled.md / pooled.json yet, or --force)."),
     n_boot: int = typer.Option(10_000, "--n-boot", min=100, max=1_000_000, help="Bootstrap resamples."),
+    force: bool = typer.Option(False, "--force", help="Replace pooled.md / pooled.json in --out (its other files "
+                                                      "are kept)."),
 ) -> None:
     """Pool the seeds of one setting across suite records flown at different times (e.g. a third seed trained
     after the first two were flown and their run folders are gone).
@@ -56,14 +58,15 @@ def pool(
     """
     from ldvrl_bench.evaluation.pooling import parse_setting, pool_records, pooled_markdown
     from ldvrl_bench.evaluation.selection import inputs_of, read_suite_records
-    from ldvrl_runtime.fileio import write_json_atomic, write_text_atomic
+    from ldvrl_runtime.fileio import check_outputs, write_json_atomic, write_text_atomic
     from ldvrl_runtime.provenance import result_record
 
+    targets = [out / "pooled.md", out / "pooled.json"]
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; name a folder")
+    check_outputs([("--out", t, "file") for t in targets], force=force)
     records = read_suite_records(record, ("cells", "policies", "conditions"))
     settings = [parse_setting(s) for s in setting]
-    targets = [out / "pooled.md", out / "pooled.json"]
-    if any(t.exists() for t in targets):
-        raise ValueError(f"{out} already holds pooled.md/pooled.json: choose another --out")
     result = pool_records(records, settings, n_boot=n_boot)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(targets[0], pooled_markdown(result))

@@ -94,3 +94,21 @@ def test_records_that_are_not_one_experiment_are_refused_in_one_line(tool, tmp_p
     err = capsys.readouterr().err.strip()
     assert rc == 2 and message in err and "\n" not in err and err.startswith("error: ")
     assert not (tmp_path / "p").exists()
+
+
+def test_an_existing_pooled_file_needs_force_and_force_keeps_the_folders_other_files(tool, tmp_path, capsys):
+    a = _write(tmp_path / "old" / "suite.json", _record(OLD))
+    b = _write(tmp_path / "new" / "suite.json", _record(NEW))
+    out = tmp_path / "pooled"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "pooled.json").write_text("an older pooling")
+    argv = ["--record", str(a), "--record", str(b), "--setting", "A=runs/a-s0,runs/a-s1,runs/a-s2", "--n-boot",
+            "200", "--out", str(out)]
+    assert tool.main(argv) == 2
+    assert capsys.readouterr().err == f"error: --out {out / 'pooled.json'} exists; pass --force to replace it\n"
+    assert (out / "pooled.json").read_text() == "an older pooling" and not (out / "pooled.md").exists()
+    assert tool.main([*argv, "--force"]) == 0
+    assert json.loads((out / "pooled.json").read_text())["kind"] == "suite-pooled"
+    assert sorted(x.name for x in out.iterdir()) == ["notes.txt", "pooled.json", "pooled.md"]
+    assert (out / "notes.txt").read_text() == "mine"

@@ -91,7 +91,10 @@ def test_main_prints_the_table_writes_the_choice_and_refuses_an_existing_out(too
     assert [r["path"] for r in saved["config"]["records"]] == [str(p) for p in paths]
     # an existing --out is left as it is, and a file that is not a suite record is named
     assert tool.main(["--record", str(paths[0]), "--out", str(out)]) == 2
-    assert capsys.readouterr().err == f"error: --out {out} exists: choose a new path\n"
+    assert capsys.readouterr().err == f"error: --out {out} exists; pass --force to replace it\n"
+    assert tool.main(["--record", str(paths[0]), "--out", str(out), "--force"]) == 0
+    capsys.readouterr()
+    assert [r["path"] for r in json.loads(out.read_text())["config"]["records"]] == [str(paths[0])]
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"results": {"cells": []}}))
     assert tool.main(["--record", str(bad)]) == 2

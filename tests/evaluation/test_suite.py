@@ -273,7 +273,8 @@ def test_env_set_on_a_run_through_the_cli():
 
 def test_a_conditions_own_setting_wins_over_a_colliding_env_set(monkeypatch):
     """``--env-set n_obstacles=30`` sits under every condition's own overrides: obstacles-x2 still flies 80, the
-    as-trained cells fly 30; the non-colliding max_steps=3 (success_steps=2 to fit) reaches every cell. For a run and a baseline alike."""
+    as-trained cells fly 30; the non-colliding max_steps=3 (success_steps=2 to fit) reaches every cell. For a
+    run and a baseline alike."""
     import ldvrl_bench.evaluation.evaluate as ev
 
     flown: list[tuple[int, int]] = []
