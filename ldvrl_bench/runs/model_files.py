@@ -66,14 +66,42 @@ def save_model(path: Path, agent: Agent, run_config: RunConfig, spec: FrameSpec,
                      "env_config": env_config, "episode": episode, "policy": agent.policy_state_dict()}, path)
 
 
+def first_non_finite(state: Any, prefix: str = "") -> tuple[str, int, int] | None:
+    """(name, NaN-or-inf count, size) of the first floating tensor of a (nested) state dict that is not all
+    finite, in the dict's order; None when every one is."""
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() or state.is_complex():
+            n = int((~torch.isfinite(state)).sum())
+            if n:
+                return prefix or "tensor", n, state.numel()
+        return None
+    if isinstance(state, dict):
+        items: Any = state.items()
+    elif isinstance(state, (list, tuple)):
+        items = enumerate(state)
+    else:
+        return None
+    for key, value in items:
+        found = first_non_finite(value, f"{prefix}.{key}" if prefix else str(key))
+        if found is not None:
+            return found
+    return None
+
+
 def load_model(path: str | os.PathLike[str]) -> tuple[Agent, dict[str, Any]]:
     """Rebuild the agent saved by :func:`save_model`; returns (agent, the saved record).
 
     Raises:
-        ValueError: naming the file if it is missing, damaged, unsafe or not an ldvrl-bench model.
+        ValueError: naming the file if it is missing, damaged, unsafe or not an ldvrl-bench model, or if a
+            weight of its policy is NaN or inf (naming the first such tensor): such a model acts on garbage.
     """
     rec = load_torch_file(Path(path))
     try:
+        bad = first_non_finite(rec["policy"])
+        if bad is not None:
+            name, n, total = bad
+            raise ValueError(f"model file {path} holds non-finite weights: {name} has {n} NaN or inf of {total} "
+                             f"values (a diverged run?); it is not used")
         algo = rec["algo"]
         cfg = agent_config_from_dict(algo, rec["agent_config"])
         spec = config_from_dict(FrameSpec, rec["frame_spec"])

@@ -79,6 +79,44 @@ def test_model_round_trip_and_clear_errors(tmp_path):
 
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_a_model_with_non_finite_weights_is_refused_at_load_naming_the_first_bad_tensor(tmp_path, bad):
+    """Two tensors poisoned (the third and the last of the state dict): the error names the earlier one."""
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    state = agent.q.state_dict()  # the model file's policy is {"q": this}
+    names = list(state)
+    with torch.no_grad():
+        third = state[names[2]]
+        third[(0,) * third.ndim] = bad
+        third[(1,) + (0,) * (third.ndim - 1)] = bad
+        state[names[-1]][(0,) * state[names[-1]].ndim] = bad
+    path = tmp_path / "diverged.pt"
+    save_model(path, agent, RunConfig(env="toy"), SPEC, episode=1)
+    with pytest.raises(ValueError) as e:
+        load_model(path)
+    assert str(e.value) == (f"model file {path} holds non-finite weights: q.{names[2]} has 2 NaN or inf of "
+                            f"{state[names[2]].numel()} values (a diverged run?); it is not used")
+
+
+def test_evaluate_refuses_a_nan_model_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from ldvrl_bench.cli import app
+
+    agent = DQNAgent(DQNConfig(network=NetworkConfig(fc_dims=(8,))), SPEC)
+    with torch.no_grad():
+        for q in agent.q.parameters():
+            q.fill_(float("nan"))
+    first = "q." + next(iter(agent.q.state_dict()))
+    path = tmp_path / "nan.pt"
+    save_model(path, agent, RunConfig(env="toy", env_kwargs=TINY_ENV), SPEC, episode=1, env_config=TINY_ENV)
+    res = CliRunner().invoke(app, ["evaluate", "--run", str(path), "--episodes", "1", "--no-progress"])
+    assert res.exit_code == 2
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert lines[-1].startswith(f"error: model file {path} holds non-finite weights: {first} has ")
+    assert "Traceback" not in res.output and not any(x.startswith("error") for x in lines[:-1])
+
+
 def test_a_file_that_is_no_pickle_is_called_damaged_not_unsafe(tmp_path):
     from ldvrl_bench.runs.model_files import load_torch_file
 
