@@ -5,17 +5,19 @@ its field (an unknown name or a bad value is one ValueError naming it).
 
 from __future__ import annotations
 
+import inspect
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from ldvrl_bench import ENV_ID
+from ldvrl_bench import ENV_ID, TOY_ENV_ID
 from ldvrl_bench.agents.common import choose_precision
 from ldvrl_bench.agents.networks import NetworkConfig
 from ldvrl_bench.agents.registry import ALGORITHMS, ALGOS, AgentConfig
 from ldvrl_bench.sim.config import EnvConfig, RewardConfig
 from ldvrl_bench.sim.envs import ENVS, env_id
+from ldvrl_bench.sim.toy_env import ToyTrackingEnv
 from ldvrl_runtime.actions import ActionSpeeds
 from ldvrl_runtime.configs import check_value, config_from_dict, config_to_dict
 from ldvrl_runtime.frames import INPUT_KINDS
@@ -80,6 +82,19 @@ class RunConfig:
         return config_from_dict(cls, d)
 
 
+def _check_toy_value(key: str, value: Any) -> Any:
+    """``value`` for the toy env's constructor argument ``key``; ValueError naming it when ``key`` is none of
+    them or ``value`` is not of its default's type (an int where a float is taken is fine)."""
+    params = {n: q.default for n, q in inspect.signature(ToyTrackingEnv.__init__).parameters.items() if n != "self"}
+    if key not in params:
+        raise ValueError(f"ToyTrackingEnv: unknown field {key!r}; valid fields: {sorted(params)}")
+    default = params[key]
+    kinds: tuple[type, ...] = (int, float) if isinstance(default, float) else (type(default),)
+    if isinstance(value, bool) != isinstance(default, bool) or not isinstance(value, kinds):
+        raise ValueError(f"ToyTrackingEnv.{key} must be {type(default).__name__}, got {value!r}")
+    return value
+
+
 def apply_env_overrides(env: str, env_kwargs: dict[str, Any], overrides: dict[str, Any] | None) -> dict[str, Any]:
     """``env_kwargs`` with ``overrides`` set; for the tracking env each is type-checked against its
     ``EnvConfig`` field (``ldvrl_runtime.configs.check_value``: an unknown name or a bad value is a
@@ -88,7 +103,9 @@ def apply_env_overrides(env: str, env_kwargs: dict[str, Any], overrides: dict[st
     if not overrides:
         return out
 
-    if env_id(env) != ENV_ID:  # the toy task's constructor checks its own arguments
+    if env_id(env) == TOY_ENV_ID:  # the toy task's constructor checks its values; its names and types here
+        return {**out, **{key: _check_toy_value(key, value) for key, value in overrides.items()}}
+    if env_id(env) != ENV_ID:  # another Gymnasium id: its constructor checks its own arguments
         return {**out, **overrides}
 
     nested = {"reward": RewardConfig, "speeds": ActionSpeeds}

@@ -183,6 +183,18 @@ def test_set_values_are_type_checked_against_the_field(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_the_toy_envs_env_set_names_and_types_are_checked_before_training(tmp_path):
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY,
+                                             "--env-set", "n_obstacles=3"]))  # a field of the tracking env only
+    assert msg == ("error: ToyTrackingEnv: unknown field 'n_obstacles'; valid fields: ['drift', 'height', "
+                   "'lost_reward', 'max_depth_m', 'max_steps', 'n_frames', 'obs_mode', 'reward_delay', "
+                   "'success_steps', 'width']")
+    msg = one_line_error(runner.invoke(app, ["train", "--out", str(tmp_path / "x"), *TINY,
+                                             "--env-set", "max_steps=2.5"]))
+    assert msg == "error: ToyTrackingEnv.max_steps must be int, got 2.5"
+    assert not (tmp_path / "x").exists()
+
+
 def test_warm_up_shows_progress(tmp_path):
     args = [a for a in TINY if a != "--no-progress"]
     res = runner.invoke(app, ["train", "--out", str(tmp_path / "r"), "--episodes", "1", *args])
