@@ -4,6 +4,7 @@ seconds per update and the precision it chose. Every figure is wall clock beside
 (other engineers' tests and a background study share the machine), in one result record.
 
     python tools/newcomer_timings.py --out docs/results/newcomer/timings.json [--before COMMIT] [--skip-install]
+    python tools/newcomer_timings.py --tests --out docs/results/newcomer/tests.json   # the unit suite, timed
 
 ``--before`` is the commit before the thread policy (its tree is unpacked with ``git archive`` into a
 temporary folder and run with ``PYTHONPATH``, the same venv): the "before" rows.
@@ -45,13 +46,33 @@ def _timed(cmd: list[str], env: dict[str, str], cwd: Path, log: Path) -> dict[st
             "load_after": _load(), "log_tail": log.read_text().strip().splitlines()[-3:]}
 
 
+def _time_tests(out: Path, extra: list[str]) -> None:
+    """The unit suite as the README runs it: how many tests, how long, under what load."""
+    import re
+
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *extra]
+    log = Path(tempfile.mkdtemp(prefix="newcomer-tests-")) / "pytest.log"
+    row = _timed(cmd, {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}, ROOT, log)
+    tail = log.read_text().strip().splitlines()[-1]
+    counts = {k: int(n) for n, k in re.findall(r"(\d+) (passed|failed|skipped|errors?|xfailed|deselected)", tail)}
+    row.update(counts=counts, tests=sum(v for k, v in counts.items() if k != "deselected"), summary=tail)
+    write_json_atomic(out, result_record("newcomer-tests", row, config={
+        "command": " ".join(["python", "tools/newcomer_timings.py", *sys.argv[1:]]), "pytest": " ".join(cmd[1:])}))
+    print(json.dumps(row, indent=2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--before", default=None, help="commit of the 'before' rows")
     ap.add_argument("--skip-install", action="store_true")
     ap.add_argument("--train-episodes", type=int, default=20)
+    ap.add_argument("--tests", action="store_true", help="time the full unit suite (count and wall clock) instead")
+    ap.add_argument("--pytest-arg", action="append", default=[], help="an extra pytest argument (repeatable)")
     a = ap.parse_args()
+    if a.tests:
+        _time_tests(a.out, a.pytest_arg)
+        return
     work = Path(tempfile.mkdtemp(prefix="newcomer-"))
     bench = [sys.executable, "-m", "ldvrl_bench.cli"]
     base_env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "PYTHONPATH")}
