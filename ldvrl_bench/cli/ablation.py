@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
+from ldvrl_bench.cli.options import plural
+
 if TYPE_CHECKING:
     from ldvrl_bench.training.ablation import Plan
 
@@ -74,7 +76,8 @@ def run(out: Path = _OUT, episodes: int | None = _EPISODES, seeds: str | None = 
         picked += [r.name for r in p.runs if name in (r.name, r.variant.name)]
     visited = run_plan(p, only=picked)
     done = sum(1 for v in visited if v["state"] == "done")
-    typer.echo(f"ablation: {len(visited)} run(s) visited ({done} finished before), plan in {out / 'plan.json'}")
+    typer.echo(f"ablation: {plural(len(visited), 'run')} visited ({done} finished before), plan in "
+               f"{out / 'plan.json'}")
 
 
 @ablation_app.command("report")

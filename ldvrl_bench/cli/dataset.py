@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from ldvrl_bench.cli.options import threads_option, use_threads
+from ldvrl_bench.cli.options import plural, threads_option, use_threads
 from ldvrl_runtime.cli_errors import UsageError
 
 dataset_app = typer.Typer(no_args_is_help=True, help="Recorded simulator frames (depth, RGB, seg, box).")
@@ -32,7 +32,7 @@ def record(
     path = record_sample(out, frames=frames, seed=seed, policy=policy)
     s = load_sample(path)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes): {len(s)} frames, target visible in "
-               f"{int(s.visible.sum())}, {s.meta.get('episodes')} episode(s)")
+               f"{int(s.visible.sum())}, {plural(int(s.meta.get('episodes') or 0), 'episode')}")
 
 
 @dataset_app.command("info")
@@ -72,7 +72,7 @@ def episodes(
     res = record_episodes(model, out, episodes=n_episodes, seed=seed, rgb=rgb, force=force, progress=progress)
     outcomes = ", ".join(f"{e['env_seed']}:{e['outcome']}" for e in res["episodes"])
     typer.echo(f"wrote {res['path']} ({res['bytes']} bytes): {res['decisions']} decisions in "
-               f"{len(res['episodes'])} episode(s) [{outcomes}]")
+               f"{plural(len(res['episodes']), 'episode')} [{outcomes}]")
 
 
 @dataset_app.command("detect")
@@ -126,5 +126,5 @@ def bag(
                      storage=storage, force=force)
     outcomes = ", ".join(f"{e['env_seed']}:{e['outcome']}" for e in res["episodes"])
     typer.echo(f"wrote {res['path']} ({res['bytes']} bytes, {res['depth_encoding']} depth): {res['decisions']} "
-               f"decisions in {len(res['episodes'])} episode(s) [{outcomes}]; replay: ldvrl-run --model "
+               f"decisions in {plural(len(res['episodes']), 'episode')} [{outcomes}]; replay: ldvrl-run --model "
                f"{res['model']} --source {res['path']}")

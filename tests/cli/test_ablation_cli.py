@@ -36,12 +36,12 @@ def test_run_then_report_then_rerun_keeps_everything(tmp_path):
     out = tmp_path / "abl"
     res = runner.invoke(app, ["ablation", "run", "--out", str(out), "--episodes", "2", *TOY, "--only", "tuned"])
     assert res.exit_code == 0, res.output
-    assert "ablation: 1 run(s) visited (0 finished before)" in res.output
+    assert "ablation: 1 run visited (0 finished before)" in res.output
     assert (out / "tuned-s0" / "summary.json").is_file() and not (out / "paper-s0").exists()
     # no plan options: the plan recorded in --out is continued
     again = runner.invoke(app, ["ablation", "run", "--out", str(out), "--only", "tuned-s0"])
     assert again.exit_code == 0, again.output
-    assert "ablation: 1 run(s) visited (1 finished before)" in again.output
+    assert "ablation: 1 run visited (1 finished before)" in again.output
     rep = runner.invoke(app, ["ablation", "report", str(out), "--conditions", "as-trained", "--episodes", "2",
                               "--n-boot", "200"])
     assert rep.exit_code == 0, rep.output

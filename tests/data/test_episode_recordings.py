@@ -64,7 +64,7 @@ def test_the_dataset_episodes_command(tmp_path):
     res = CliRunner().invoke(app, ["dataset", "episodes", "--model", "servo", "--episodes", "1", "--out", str(out),
                                    "--no-progress", "--rgb"])
     assert res.exit_code == 0, res.output
-    assert "decisions in 1 episode(s) [1:" in res.stdout
+    assert "decisions in 1 episode [1:" in res.stdout
     rec = read_recording(out)
     assert rec.arrays["rgb"].shape == (len(rec), 5, 72, 128, 3)
     bad = CliRunner().invoke(app, ["dataset", "episodes", "--model", "nope.pt", "--out", str(tmp_path / "x.npz")])
