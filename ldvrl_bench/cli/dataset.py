@@ -86,7 +86,8 @@ def detect(
                                       "Default: n // 100 within [3, 60]."),
     stride: int = typer.Option(2, min=1, help="Flights keep the newest frame of every k-th decision."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-    threads: int = threads_option(),
+    threads: int = threads_option("Intra-op threads of torch and ONNX Runtime (default 1); the DQN flying the "
+                                  "dataset's episodes runs on 1 whatever this says, so its bytes never depend on it."),
 ) -> None:
     """Render a YOLO + COCO detection dataset of the target: random poses and servo / DQN flights, labelled
     from the segmentation mask (the env's box), split train/val/test by world (datasets/README.md)."""
