@@ -157,7 +157,9 @@ def items(budget: str, executor: str, address: str | None) -> list[Item]:
     quick = budget == "quick"
     study_opts = ["--executor", executor] + (["--address", address] if address else []) + \
         (["--budget", "quick"] if quick else [])
-    timing = ["--min-time", "0.3", "--rounds", "2"] if quick else []
+    # quick: the three pipelines of Fig. 1 and the LSTM variant on ONNX Runtime only, briefly
+    timing = ["--min-time", "0.3", "--rounds", "2", "--pipelines", "proposed,alternative,conventional,proposed-lstm",
+              "--backends", "ort", "--detector-backends", "ort"] if quick else []
     episodes = ["--episodes", "20"] if quick else ["--episodes", "50"]
     conditions = ["--condition", "as-trained"] if quick else []
     shipped = str(shipped_file("dqn-depth-stack.pt"))
