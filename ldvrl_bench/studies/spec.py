@@ -147,7 +147,8 @@ class StudySpec:
 
     def with_budget(self, budget: str | None) -> StudySpec:
         """This spec under the named budget's overrides (``[budgets.NAME]``: ``episodes``, ``seeds``,
-        ``validate_episodes``, ``test_episodes``); None keeps it as written."""
+        ``validate_episodes``, ``test_episodes``, and ``test = false``: a smoke budget that never reads the
+        sealed split, whose one look is kept for a real candidate); None keeps it as written."""
         if budget is None:
             return self
         if budget not in self.budgets:
@@ -159,7 +160,8 @@ class StudySpec:
         variants = tuple(replace(v, options={**v.options, **episodes},
                                  seeds=tuple(b["seeds"]) if "seeds" in b else v.seeds) for v in self.variants)
         validate = replace(self.validate, episodes=b.get("validate_episodes", self.validate.episodes))
-        test = None if self.test is None else replace(self.test, episodes=b.get("test_episodes", self.test.episodes))
+        test = None if self.test is None or not b.get("test", True) else \
+            replace(self.test, episodes=b.get("test_episodes", self.test.episodes))
         return replace(self, train=train, variants=variants, validate=validate, test=test)
 
 
@@ -248,7 +250,10 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     if not isinstance(budgets, dict) or not all(isinstance(b, dict) for b in budgets.values()):
         raise ValueError(f"{where}: [budgets] must hold tables, e.g. [budgets.quick]")
     for bname, b in budgets.items():
-        _check_keys(f"{where}: [budgets.{bname}]", b, ("episodes", "seeds", "validate_episodes", "test_episodes"))
+        _check_keys(f"{where}: [budgets.{bname}]", b,
+                    ("episodes", "seeds", "validate_episodes", "test_episodes", "test"))
+        if not isinstance(b.get("test", True), bool):
+            raise ValueError(f"{where}: [budgets.{bname}].test must be true or false, got {b['test']!r}")
         if "seeds" in b:
             _seeds(f"{where}: [budgets.{bname}].seeds", b["seeds"])
     spec = StudySpec(name, str(doc.get("description", "")), train, tuple(variants), tuple(candidates), validate,

@@ -17,7 +17,7 @@ from typing import Any
 
 from ldvrl_bench.evaluation.evaluate import summarize
 from ldvrl_bench.studies.executor import RayExecutor, SerialExecutor
-from ldvrl_bench.studies.ledger import Ledger
+from ldvrl_bench.studies.ledger import Ledger, machine_ledger_path
 from ldvrl_bench.studies.spec import StudySpec
 from ldvrl_bench.studies.store import CHOICE, TEST, TRIALS_DIR, Store, study_lock
 from ldvrl_bench.studies.trials import code_version, judge, run_trial, tasks_of
@@ -91,7 +91,8 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
     baselines on the same episodes."""
     assert spec.test is not None
     chosen = next(c for c in candidates(spec, store) if c["candidate"] == choice["chosen"])
-    Ledger(store.dir).record_read(spec.test.split, chosen["candidate"], chosen["models"])
+    ledger = Ledger(store.dir, shared=machine_ledger_path())
+    ledger.record_read(spec.test.split, chosen["candidate"], chosen["models"])
     judging = {"split": spec.test.split, "conditions": list(spec.test.conditions), "episodes": spec.test.episodes,
                "env": spec.train.get("env", "uav")}
     baselines = [c.policy for c in spec.candidates if c.policy is not None]

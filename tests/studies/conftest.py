@@ -38,6 +38,13 @@ seeds = [5]
 """
 
 
+@pytest.fixture(autouse=True)
+def own_cache(tmp_path, monkeypatch):
+    """A cache of its own per test: the machine's ledger of test reads lives there, and one test's read of a
+    sealed split must not spend it for the next test."""
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(tmp_path / "cache"))
+
+
 @pytest.fixture()
 def toy_spec_file(tmp_path: Path) -> Path:
     p = tmp_path / "toy.toml"

@@ -106,6 +106,26 @@ def test_the_ledger_lets_a_split_judge_one_candidate(tmp_path):
     assert len(ledger.entries()) == 3  # the refused reads were never recorded
 
 
+def test_the_machine_ledger_spends_a_split_for_every_study(tmp_path):
+    machine = tmp_path / "machine.jsonl"
+    Ledger(tmp_path / "study-a", shared=machine).record_read("test3", "band-50", ["sha-1"])
+    other = Ledger(tmp_path / "study-b", shared=machine)
+    with pytest.raises(ValueError, match="test split 'test3' has already judged candidate 'band-50'"):
+        other.record_read("test3", "band-25", ["sha-2"])  # another study, same machine: refused
+    Ledger(tmp_path / "study-c").record_read("test3", "band-25", ["sha-2"])  # without the machine ledger: its own
+    assert [e["study"] for e in other.entries(machine)] == [str(tmp_path / "study-a")]
+
+
+def test_a_smoke_budget_never_reads_the_sealed_split(tmp_path):
+    spec = parse_spec(TOY_SPEC.replace("seeds = [5]", "seeds = [5]\ntest = false"))
+    st = run_study(spec, tmp_path / "s", executor=SerialExecutor(), budget="tiny", log=False)
+    assert st["choice"] is not None and st["test"] is None and st["looks"] == {}
+    assert not (tmp_path / "cache" / "ledger.jsonl").exists()
+    # as written, the same spec reads it, and the machine's ledger records it
+    st = run_study(spec, tmp_path / "s2", executor=SerialExecutor(), log=False)
+    assert st["test"] is not None and len(Ledger(tmp_path).entries(tmp_path / "cache" / "ledger.jsonl")) == 1
+
+
 def test_selection_takes_the_highest_mean_then_the_higher_lower_bound(monkeypatch):
     spec = parse_spec(TOY_SPEC)
     cands = [{"candidate": "a", "trials": [], "models": [], "per_trial": {},
