@@ -273,7 +273,8 @@ def reproduce(out: Path, *, budget: str = "quick", executor: str = "ray", addres
 
 
 def write_report(out: Path, all_items: list[Item], budget: str) -> None:
-    """report.md and report.html: per item the paper's claim, ours, the command and the result files."""
+    """report.md and report.html (per item the paper's claim, ours, the command and the result files) and
+    summary.json (every finished item's commands and seconds, their total, the looks per test split)."""
     m, v = machine_info(), versions()
     lines = ["# Reproduction of Nguyen et al. (2023), section 5", "",
              f"Budget `{budget}`. Machine: {m.get('cpu_model')} ({m.get('usable_cpus')} usable cores), "
@@ -324,5 +325,14 @@ def write_report(out: Path, all_items: list[Item], budget: str) -> None:
         lines.append(f"| {split} | {n} | {who} |")
     lines.append("")
     md = "\n".join(lines) + "\n"
+    summary = {}
+    for item in all_items:
+        done = out / "items" / item.name / ITEM_FILE
+        if done.is_file():
+            rec = json.loads(done.read_text(encoding="utf-8"))["results"]
+            summary[item.name] = {"seconds": rec["seconds"], "commands": rec["commands"]}
+    write_json_atomic(out / "summary.json", result_record("reproduce-summary", {
+        "items": summary, "total_seconds": sum(v["seconds"] for v in summary.values()), "looks": looks},
+        config={"budget": budget}))
     write_text_atomic(out / "report.md", md)
     write_text_atomic(out / "report.html", markdown_to_html(md, images, "Reproduction"))
