@@ -3,26 +3,15 @@ one (``ship``). Each writes a model file that evaluate, export and ship take lik
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
 from ldvrl_bench.cli.export import ship_agent
-from ldvrl_runtime.cli_errors import UsageError
+from ldvrl_bench.cli.options import named_files
 
 agent_app = typer.Typer(no_args_is_help=True, help="Trained agents: derive a model from DQN model files "
                                                    "(mirror-symmetrise, average, ensemble) and ship one.")
-
-
-@contextlib.contextmanager
-def _named_files() -> Iterator[None]:
-    """A missing file the user named is a usage error (exit 2), not a failure of the command."""
-    try:
-        yield
-    except FileNotFoundError as exc:
-        raise UsageError(str(exc)) from None
 
 
 def mirror_symmetrise(
@@ -38,7 +27,7 @@ def mirror_symmetrise(
     from ldvrl_bench.models.derive import mirror_symmetrise_model
 
     dst = out if out is not None else model.with_name(f"{model.stem}-mirror{model.suffix or '.pt'}")
-    with _named_files():
+    with named_files():
         rec = mirror_symmetrise_model(model, dst, force=force)
     typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): {model} with mirror_symmetric on")
 
@@ -56,7 +45,7 @@ def average(
     """
     from ldvrl_bench.models.derive import average_models
 
-    with _named_files():
+    with named_files():
         rec = average_models(list(models), out, force=force)
     episodes = ", ".join(str(m["episode"]) for m in rec["derived_from"]["models"])
     typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): the mean of {len(models)} snapshots "
@@ -82,7 +71,7 @@ def ensemble(
     """
     from ldvrl_bench.models.derive import ensemble_models
 
-    with _named_files():
+    with named_files():
         rec = ensemble_models(list(models), out, rule=rule, mirror=mirror, force=force)
     seeds = ", ".join(str(m["seed"]) for m in rec["derived_from"]["models"])
     twins = " and their mirror images" if mirror else ""

@@ -1,4 +1,5 @@
-"""Options several commands share, spelled and applied in one place (``--threads``), and ``plural``.
+"""Options several commands share, spelled and applied in one place (``--threads``), ``plural`` and
+``named_files``.
 
 The thread policy: every command that runs torch or ONNX Runtime takes ``--threads`` (default 1 intra-op
 thread per process, as ``train`` does) and applies it before its first tensor op. One thread per process is
@@ -10,13 +11,16 @@ Parallel work runs processes side by side (studies' trials), not threads.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
+from collections.abc import Iterator
 from typing import Any
 
 import typer
 
 from ldvrl_runtime.configs import check_threads
+from ldvrl_runtime.errors import UsageError
 
 THREADS_HELP = ("Intra-op threads of torch and ONNX Runtime in this process (default 1: robust on shared "
                 "cores; more helps only on an idle machine).")
@@ -43,3 +47,12 @@ def use_threads(n: int) -> int:
 def plural(n: int, word: str, many: str | None = None) -> str:
     """``n`` and ``word`` in the number it takes: "1 cell", "4 cells", "1 episode", "2 batches" (``many``)."""
     return f"{n:,} {word if n == 1 else (many or word + 's')}"
+
+
+@contextlib.contextmanager
+def named_files() -> Iterator[None]:
+    """A missing file the user named is a usage error (exit 2), not a failure of the command."""
+    try:
+        yield
+    except FileNotFoundError as exc:
+        raise UsageError(str(exc)) from None

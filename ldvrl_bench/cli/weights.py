@@ -2,28 +2,18 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
-from ldvrl_runtime.cli_errors import CommandFailure, UsageError
+from ldvrl_bench.cli.options import named_files
+from ldvrl_runtime.cli_errors import CommandFailure
 from ldvrl_runtime.detectors.model_files import regenerate_command
 
 weights_app = typer.Typer(no_args_is_help=True,
                           help="Model files: the shipped ones, YOLO cfgs, seeded (untrained) darknet weights, ONNX "
                                "export, checks. Agent models are derived under `ldvrl-bench agent`.")
-
-
-@contextlib.contextmanager
-def _named_files() -> Iterator[None]:
-    """A missing file the user named is a usage error (exit 2), not a failure of the command."""
-    try:
-        yield
-    except FileNotFoundError as exc:
-        raise UsageError(str(exc)) from None
 
 
 @weights_app.command("init")
@@ -46,7 +36,7 @@ def init(
     if side and side.get("trained") and not force:
         raise ValueError(f"{out} holds trained weights (its sidecar says so); pass --force to overwrite")
     check_new_file(out, force=force)
-    with _named_files():
+    with named_files():
         path = init_weights_file(cfg, seed, out)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes, seed {seed}, untrained) and {path.name}.manifest.json")
 
@@ -95,7 +85,7 @@ def export_onnx_cmd(
     if wh and dynamic_size:
         raise ValueError("--size and --dynamic-size are exclusive")
     check_new_file(out, force=force)
-    with _named_files():
+    with named_files():
         path = export_onnx_file(cfg, weights, out, size=wh, dynamic_size=dynamic_size)
     typer.echo(f"wrote {path} ({path.stat().st_size} bytes)")
 
@@ -113,7 +103,7 @@ def verify(
     from ldvrl_runtime.detectors.darknet_cfg import DarknetCfg, check_weights_file
     from ldvrl_runtime.detectors.model_files import check_not_pointer, verify_model_file
 
-    with _named_files():
+    with named_files():
         if not path.is_file() and not path.is_symlink():
             raise FileNotFoundError(f"model file not found: {path}")
         if path.suffix == ".onnx":
@@ -187,7 +177,7 @@ def ensure(
     if classes not in CLASS_COUNTS:
         raise ValueError(f"--classes must be one of {', '.join(map(str, CLASS_COUNTS))} (the shipped cfgs), "
                          f"got {classes}")
-    with _named_files():
+    with named_files():
         files = ensure_model(arch, classes, input_kind, seed=seed)
     typer.echo(json.dumps({"cfg": str(files.cfg), "weights": str(files.weights), "onnx": str(files.onnx)}, indent=2))
 

@@ -5,22 +5,12 @@ import json
 from pathlib import Path
 
 import pytest
+from suite_rules import rules_with_main
 
 
 @pytest.fixture(scope="module")
 def tool():
-    """The rule's module, and ``main(argv)``: ``ldvrl-bench suite pool ARGV`` as a user runs it (exit code)."""
-    import types
-
-    import ldvrl_bench.evaluation.pooling as rules
-    from ldvrl_bench.cli import app
-
-    def main(argv):
-        with pytest.raises(SystemExit) as done:
-            app(["suite", "pool", *argv], prog_name="ldvrl-bench")
-        return done.value.code
-
-    return types.SimpleNamespace(**{k: getattr(rules, k) for k in dir(rules) if not k.startswith("__")}, main=main)
+    return rules_with_main("ldvrl_bench.evaluation.pooling", "pool")
 
 
 def _episodes(pattern: str, run: str) -> list[dict]:

@@ -4,22 +4,12 @@ hand-made records whose order is worked out by hand; test-split and mismatched r
 import json
 
 import pytest
+from suite_rules import rules_with_main
 
 
 @pytest.fixture(scope="module")
 def tool():
-    """The rule's module, and ``main(argv)``: ``ldvrl-bench suite choose ARGV`` as a user runs it (exit code)."""
-    import types
-
-    import ldvrl_bench.evaluation.selection as rules
-    from ldvrl_bench.cli import app
-
-    def main(argv):
-        with pytest.raises(SystemExit) as done:
-            app(["suite", "choose", *argv], prog_name="ldvrl-bench")
-        return done.value.code
-
-    return types.SimpleNamespace(**{k: getattr(rules, k) for k in dir(rules) if not k.startswith("__")}, main=main)
+    return rules_with_main("ldvrl_bench.evaluation.selection", "choose")
 
 
 def _record(cells: dict[tuple[str, str], tuple[float, float]], *, split: str = "validation",
