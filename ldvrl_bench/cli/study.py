@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from ldvrl_runtime.errors import interruptible
+
 study_app = typer.Typer(no_args_is_help=True, help="Studies: trials x seeds, chosen on validation seeds, judged once "
                                                    "on a sealed test split, reported (serial or on Ray).")
 
@@ -66,7 +68,8 @@ def run(
     ex = make_executor(executor, address=address, retries=retries, cpus=cpus_per_trial)
     where = out if out is not None else default_store(study.name)
     try:
-        st = run_study(study, where, executor=ex, budget=budget, read_test_split=not no_test, only=only)
+        with interruptible():  # SIGINT / SIGTERM: finished trials are kept, one line, exit 130 / 143
+            st = run_study(study, where, executor=ex, budget=budget, read_test_split=not no_test, only=only)
     finally:
         if isinstance(ex, RayExecutor):
             ex.shutdown()

@@ -21,6 +21,7 @@ from ldvrl_bench.studies.ledger import Ledger, machine_ledger_path
 from ldvrl_bench.studies.spec import StudySpec
 from ldvrl_bench.studies.store import CHOICE, TEST, TRIALS_DIR, Store, study_lock
 from ldvrl_bench.studies.trials import code_version, judge, run_trial, tasks_of
+from ldvrl_runtime.errors import Interrupted
 from ldvrl_runtime.fileio import write_json_atomic
 from ldvrl_runtime.provenance import read_json_key, result_record
 from ldvrl_runtime.stats import bootstrap_ci
@@ -155,10 +156,16 @@ def run_study(spec: StudySpec, out: Path, *, executor: SerialExecutor | RayExecu
             store.write_failure(task, error, attempts)
             _say(log, f"{task['name']}: FAILED after {attempts} attempt{'s' if attempts != 1 else ''}: {error}")
 
-        executor.run(todo, run_trial, on_done, on_failed)
-        store.log_run({"executor": executor.name, "address": getattr(executor, "address", None),
-                       "trials_run": len(todo), "trials_done_before": done, "wall_s": time.perf_counter() - t0,
-                       "budget": budget})
+        run = {"executor": executor.name, "address": getattr(executor, "address", None), "trials_run": len(todo),
+               "trials_done_before": done, "budget": budget}
+        try:
+            executor.run(todo, run_trial, on_done, on_failed)
+        except Interrupted as exc:  # every finished trial is already recorded; the ones in flight resume
+            store.log_run({**run, "trials_run": count["done"] - done, "wall_s": time.perf_counter() - t0,
+                           "interrupted": True, "reason": exc.reason})
+            raise exc.with_message(f"{count['done']} of {n} trials done and kept in {store.dir}; the same command "
+                                   f"continues the study") from None
+        store.log_run({**run, "wall_s": time.perf_counter() - t0})
         states = trial_states(spec, store)
         if all(s["state"] == "done" for s in states):
             choice = select(spec, store)

@@ -2,6 +2,7 @@
 a failing trial retried then reported, the choice on validation, the one sealed test read, the report."""
 
 import json
+import signal
 
 import pytest
 from cli_output import one_line_error
@@ -17,6 +18,7 @@ from ldvrl_bench.studies.spec import parse_spec
 from ldvrl_bench.studies.store import Store
 from ldvrl_bench.studies.study import run_study, select, status
 from ldvrl_bench.studies.trials import run_trial
+from ldvrl_runtime.errors import Interrupted
 
 runner = CliRunner()
 NAMES = ["a-s0", "a-s1", "b-s0", "servo"]
@@ -163,6 +165,24 @@ def test_the_cli_runs_reports_and_refuses_in_one_line(toy_spec_file, tmp_path):
                                                                                             "nope.toml"]))
     assert "--executor 'slurm'" in one_line_error(runner.invoke(app, ["study", "run", str(toy_spec_file),
                                                                       "--executor", "slurm"]))
+
+
+def test_an_interrupted_study_says_what_it_kept_exits_143_and_continues(toy_spec_file, tmp_path, monkeypatch):
+    calls = []
+
+    def sigterm_on_the_second(name, n):
+        if len(calls) == 2 and n == 1:
+            raise Interrupted(signal.SIGTERM)  # what interruptible() raises on SIGTERM
+
+    monkeypatch.setattr(study_module, "run_trial", counting(calls, sigterm_on_the_second))
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["study", "run", str(toy_spec_file), "--executor", "serial", "--out", str(out)])
+    assert res.exit_code == 143
+    assert res.output.strip().splitlines()[-1] == (f"interrupted (SIGTERM): 1 of 4 trials done and kept in {out}; "
+                                                   f"the same command continues the study")
+    assert Store(out).runs()[-1]["interrupted"] is True and Store(out).runs()[-1]["reason"] == "SIGTERM"
+    res = runner.invoke(app, ["study", "run", str(toy_spec_file), "--executor", "serial", "--out", str(out)])
+    assert res.exit_code == 0 and "1 done before, 3 to run" in res.output and calls.count("a-s0") == 1
 
 
 def test_status_of_a_folder_without_a_study_is_one_line(tmp_path):
