@@ -190,7 +190,7 @@ def status(spec: StudySpec, store: Store) -> dict[str, Any]:
                        for s in states],
             "counts": {k: sum(s["state"] == k for s in states) for k in ("done", "failed", "pending")},
             "failures": {s["name"]: s["failure"]["error"] for s in states if s["state"] == "failed"},
-            "choice": choice, "test": test, "looks": Ledger(store.dir).looks(),
+            "choice": choice, "test": test, "looks": Ledger(store.dir).looks(), "runs": store.runs(),
             "validation_candidates": len(candidates(spec, store))}
 
 
