@@ -1,6 +1,6 @@
 """Every output option of both command lines, enumerated from the command tree: each command that writes has
 ``--force`` (THE output rule, ``ldvrl_runtime.fileio.check_outputs``), except the commands listed in
-``WITHOUT_FORCE``, whose outputs are resumed folders or are still to be brought under the rule. A new
+``WITHOUT_FORCE``, whose outputs are resumed folders or files only they name, with the reason. A new
 command with an output option fails here until it is classified."""
 
 from __future__ import annotations
@@ -18,12 +18,14 @@ OUTPUT_OPTIONS = ("--out", "--sink-out", "--gif", "--models-out")
 WITHOUT_FORCE = {
     "ldvrl-bench ablation plan": "a resumable study folder",
     "ldvrl-bench ablation run": "a resumable study folder",
-    "ldvrl-bench ablation report": "to be brought under the rule",
+    "ldvrl-bench ablation report": "a resumed folder: its cells are kept per run and model file, a rerun rewrites "
+                                   "only its own ablation.md/.csv/.png/.json",
     "ldvrl-bench reproduce": "a resumable job folder: the same command continues it, finished items are kept",
     "ldvrl-bench study run": "a resumable study folder",
     "ldvrl-bench sim serve": "a result record never replaced: an existing --out is refused before the vehicle starts",
     "ldvrl-bench sim compare": "a work folder of its own runs: an existing two-process.json is refused",
-    "ldvrl-bench weights cfgs": "a folder of generated cfgs, to be brought under the rule",
+    "ldvrl-bench weights cfgs": "writes only its 8 cfg names, byte-identical on a rerun (--check compares "
+                                "without writing), and merges manifest.json (other files' entries kept)",
     "ldvrl-bench dataset detect": "a resumable dataset folder (--resume)",
     "ldvrl-bench train-detector": "a run folder, continued with --resume, never replaced",
     "ldvrl-bench detector train": "a run folder, continued with --resume, never replaced",
