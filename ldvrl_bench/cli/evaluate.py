@@ -16,7 +16,7 @@ from rich.table import Table
 
 from ldvrl_bench.cli.options import plural, threads_option, use_threads
 from ldvrl_runtime.configs import check_threads
-from ldvrl_runtime.errors import Interrupted, interruptible
+from ldvrl_runtime.errors import CommandFailure, Interrupted, interruptible
 from ldvrl_runtime.fileio import check_new_file, output_lock
 from ldvrl_runtime.seeds import parse_seeds
 from ldvrl_runtime.stats import MAX_N_BOOT
@@ -67,6 +67,9 @@ def evaluate(
                                              rich_help_panel="Detector"),
     detector_threads: int = typer.Option(1, min=1, help="Detector threads (ORT intra-op / OpenCV).",
                                          rich_help_panel="Detector"),
+    executor: str = typer.Option("serial", help="With --suite and --out: serial (cells one after another) or ray "
+                                                "(one Ray task per condition, 1 CPU each: a local instance, or "
+                                                "$RAY_ADDRESS)."),
 ) -> None:
     """Success rate, mean length and return, collisions, target losses, each with a 95% bootstrap CI."""
     from ldvrl_bench.evaluation.evaluate import evaluate as run_eval
@@ -85,8 +88,10 @@ def evaluate(
         if force:
             raise ValueError("--force does not apply with --suite: its --out folder is resumed, never replaced")
         _run_suite(suite, run, policy, episodes, seeds, split, env, overrides, out, n_boot, as_json,
-                   condition or None, threads=threads, progress=progress)
+                   condition or None, threads=threads, progress=progress, executor=executor)
         return
+    if executor != "serial":
+        raise ValueError("--executor only applies with --suite (its cells run as tasks)")
     if condition:
         raise ValueError("--condition only applies with --suite")
     if split != "test":
@@ -223,7 +228,8 @@ def _attach_detector_stats(res: dict[str, Any], collected: list[Any]) -> None:
 
 def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | None, seeds: str, split: str,
                env: str, overrides: dict[str, Any], out: Path | None, n_boot: int, as_json: bool,
-               only: list[str] | None = None, *, threads: int = 1, progress: bool = True) -> None:
+               only: list[str] | None = None, *, threads: int = 1, progress: bool = True,
+               executor: str = "serial") -> None:
     """``evaluate --suite``: every run and the baseline in every condition; the table, CSV and heat map."""
     from ldvrl_bench.evaluation.evaluate import POLICIES
     from ldvrl_bench.evaluation.suite import SEED_SETS, run_suite, suite_conditions, suite_markdown, write_report
@@ -248,6 +254,10 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
     for r in run:
         model_file_of(r)  # a missing model fails now, not after an hour of other cells
     apply_env_overrides(env, {}, overrides)
+    if executor not in ("serial", "ray"):
+        raise ValueError(f"--executor {executor!r}: choose one of serial, ray")
+    if executor == "ray" and out is None:
+        raise ValueError("--executor ray needs --out: the conditions' tasks write their cells there")
     if out is not None:
         if out.exists() and not out.is_dir():
             raise ValueError(f"--out {out} is a file: with --suite it names a folder for the suite's files")
@@ -269,6 +279,9 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
         in_flight.append(rec)
 
     with interruptible(), output_lock(out) if out is not None else contextlib.nullcontext():
+        if executor == "ray" and out is not None:  # each condition a task; the run below then finds every cell
+            _cells_on_ray(suite, [str(r) for r in run], [policy] if policy else [], n_ep, split, env, overrides,
+                          n_boot, out, [c.name for c in conditions], threads)
         try:
             res = run_suite(suite, runs=[str(r) for r in run], policies=[policy] if policy else [], episodes=n_ep,
                             split=split, env=env, env_overrides=overrides, n_boot=n_boot,
@@ -295,3 +308,24 @@ def _run_suite(suite: str, run: list[Path], policy: str | None, episodes: int | 
                                                            for c in res["cells"]]}, indent=2))
     else:
         typer.echo(suite_markdown(res))
+
+
+def _cells_on_ray(suite: str, runs: list[str], policies: list[str], episodes: int, split: str, env: str,
+                  overrides: dict[str, Any], n_boot: int, out: Path, conditions: list[str], threads: int) -> None:
+    """Fly each condition's cells as one Ray task (``studies.trials.suite_condition_task``) into ``out/cells``."""
+    from ldvrl_bench.studies.executor import RayExecutor
+    from ldvrl_bench.studies.trials import suite_condition_task
+
+    tasks = [{"suite": suite, "runs": runs, "policies": policies, "episodes": episodes, "split": split, "env": env,
+              "env_overrides": overrides, "n_boot": n_boot, "out": str(out), "condition": c, "threads": threads}
+             for c in conditions]
+    failed: list[str] = []
+    ex = RayExecutor(retries=1)
+    try:
+        ex.run(tasks, suite_condition_task,
+               lambda t, r: typer.echo(f"{t['condition']}: {plural(r['cells'], 'cell')} done", err=True),
+               lambda t, err, n: failed.append(f"{t['condition']} ({err})"))
+    finally:
+        ex.shutdown()
+    if failed:
+        raise CommandFailure(f"{plural(len(failed), 'condition')} failed on Ray: {'; '.join(failed)}")

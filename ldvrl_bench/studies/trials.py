@@ -129,3 +129,13 @@ def run_trial(task: Task) -> dict[str, Any]:
     return {"name": task["name"], "key": task["key"], "config_key": task["config_key"], "model": model,
             "model_sha256": sha256_file(Path(model)) if model is not None else None, "training": training,
             "validation": {"summary": judged["pooled"][label], "cells": judged["cells"]}}
+
+
+def suite_condition_task(task: Task) -> dict[str, Any]:
+    """One condition of ``evaluate --suite --executor ray``: its cells flown and kept in ``task["out"]/cells``
+    (the suite's own cell files, so the final pass over every condition finds them done)."""
+    set_torch_threads(int(task.get("threads", 1)))
+    res = run_suite(task["suite"], runs=task["runs"], policies=task["policies"], episodes=task["episodes"],
+                    split=task["split"], env=task["env"], env_overrides=task["env_overrides"],
+                    n_boot=task["n_boot"], out_dir=Path(task["out"]), log=False, conditions=[task["condition"]])
+    return {"condition": task["condition"], "cells": len(res["cells"])}

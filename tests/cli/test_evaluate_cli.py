@@ -1,6 +1,7 @@
 """`ldvrl-bench evaluate` and `plot`: messages for bad requests, the notice before a large one."""
 
 import importlib
+import json
 
 import pytest
 from cli_output import one_line_error
@@ -63,3 +64,22 @@ def test_plot_skips_patterns_that_match_nothing(tmp_path):
     assert not (tmp_path / "out" / "figs" / "fig9_ddpg_length.png").exists()
     msg = one_line_error(runner.invoke(app, ["plot", str(tmp_path / "nothing-*"), "--out", str(tmp_path / "o")]))
     assert "no training runs" in msg and "nothing-*" in msg
+
+
+@pytest.mark.slow
+def test_suite_cells_run_as_ray_tasks_and_give_the_serial_suite(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.setenv("LDVRL_CACHE_DIR", str(tmp_path / "cache"))
+    args = ["evaluate", "--suite", "smoke", "--policy", "servo", "--episodes", "1", "--split", "validation2",
+            "--no-progress"]
+    ray_out, serial_out = tmp_path / "ray", tmp_path / "serial"
+    res = runner.invoke(app, [*args, "--executor", "ray", "--out", str(ray_out)])
+    assert res.exit_code == 0, res.output
+    for cond in ("as-trained", "on-path", "box-noise", "action-latency"):  # the smoke suite, one task each
+        assert f"{cond}: 1 cell done" in res.output
+    assert res.exit_code == 0 and runner.invoke(app, [*args, "--out", str(serial_out)]).exit_code == 0
+    by_ray, by_serial = (json.loads((d / "suite.json").read_text())["results"]["cells"] for d in (ray_out, serial_out))
+    assert [(c["condition"], c["summary"]) for c in by_ray] == [(c["condition"], c["summary"]) for c in by_serial]
+    assert "--executor ray needs --out" in one_line_error(runner.invoke(app, [*args, "--executor", "ray"]))
+    assert "--executor only applies with --suite" in one_line_error(runner.invoke(app, [
+        "evaluate", "--policy", "servo", "--executor", "ray"]))
