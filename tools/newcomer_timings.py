@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -36,13 +37,20 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _shown(cmd: list[str]) -> str:
+    """The command as a result file records it: no folder of this machine (the interpreter as ``python``, a
+    temporary folder as ``TMP``)."""
+    tmp = re.compile(r"^" + re.escape(tempfile.gettempdir()) + r"/[^/]+")
+    return " ".join("python" if c == sys.executable else tmp.sub("TMP", c) for c in cmd)
+
+
 def _timed(cmd: list[str], env: dict[str, str], cwd: Path, log: Path) -> dict[str, Any]:
     before = _load()
     t0 = time.perf_counter()
     with open(log, "w") as f:
         res = subprocess.run(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT, check=False)
     wall = time.perf_counter() - t0
-    return {"command": " ".join(cmd), "rc": res.returncode, "wall_s": round(wall, 1), "load_before": before,
+    return {"command": _shown(cmd), "rc": res.returncode, "wall_s": round(wall, 1), "load_before": before,
             "load_after": _load(), "log_tail": log.read_text().strip().splitlines()[-3:]}
 
 
