@@ -103,6 +103,11 @@ def test_detect_runs_from_outside_the_checkout_and_generates_into_the_cache(inst
     assert list(installed["outside"].iterdir()) == []  # nothing written where the command ran
 
 
+def test_the_shipped_study_specs_are_installed_and_listed_from_outside_the_checkout(installed):
+    out = _run([str(installed["bin"] / "ldvrl-bench"), "study", "list"], installed["outside"], _env(installed))
+    assert [line.split(":")[0] for line in out.stdout.strip().splitlines()] == ["dqn-vs-ddpg", "input-encoder", "table2"]
+
+
 def test_evaluate_runs_the_shipped_model_from_outside_the_checkout(installed):
     info = json.loads(_run([str(installed["bin"] / "ldvrl-bench"), "weights", "shipped", "--json"],
                            installed["outside"], _env(installed)).stdout)

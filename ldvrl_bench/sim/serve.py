@@ -31,7 +31,7 @@ from ldvrl_bench.sim.mavlink_vehicle import Setpoint, VehicleConfig
 from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand
 from ldvrl_runtime.frames import FrameSpec
 from ldvrl_runtime.io.base import EpisodeEnd
-from ldvrl_runtime.io.zmq_camera import DEFAULT_CAMERA, CameraPublisher, check_endpoint, require_zmq
+from ldvrl_runtime.io.zmq_camera import DEFAULT_CAMERA, CameraPublisher, bound_socket, check_endpoint, require_zmq
 
 #: PX4 SITL's offboard link: PX4 sends to UDP 14540 on localhost, where MAVSDK and offboard programs listen.
 DEFAULT_MAVLINK = "udpout:127.0.0.1:14540"
@@ -117,13 +117,7 @@ class ControlServer:
         zmq = require_zmq()
         self.endpoint = check_endpoint(endpoint, what="--control")
         self._served = served
-        self._sock = zmq.Context.instance().socket(zmq.REP)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        try:
-            self._sock.bind(self.endpoint)
-        except zmq.ZMQError as exc:
-            self._sock.close(0)
-            raise ValueError(f"--control {endpoint!r} cannot be bound: {exc}") from None
+        self._sock = bound_socket(zmq.REP, self.endpoint, what="--control", linger_ms=0)
         self.requests = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-serve-control", daemon=True)

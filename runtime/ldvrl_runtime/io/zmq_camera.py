@@ -75,6 +75,21 @@ def require_zmq() -> Any:
     return zmq
 
 
+def bound_socket(kind: int, endpoint: str, *, what: str, linger_ms: int) -> Any:
+    """A ZeroMQ socket of ``kind`` bound to ``endpoint`` (checked first); ValueError naming the option when the
+    endpoint is invalid or cannot be bound (in use, not this machine's address)."""
+    zmq = require_zmq()
+    endpoint = check_endpoint(endpoint, what=what)
+    sock = zmq.Context.instance().socket(kind)
+    sock.setsockopt(zmq.LINGER, linger_ms)
+    try:
+        sock.bind(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close(0)
+        raise ValueError(f"{what} {endpoint!r} cannot be bound: {exc}") from None
+    return sock
+
+
 def encode_event(event: Event | None, seq: int = 0) -> list[bytes | memoryview]:
     """The multipart message of one event (None: the stream's end), per the module's schema."""
     def header(d: dict[str, Any]) -> bytes:
@@ -157,13 +172,7 @@ class CameraPublisher:
         zmq = require_zmq()
         self.endpoint = check_endpoint(endpoint, what="--camera")
         self._ctx = zmq.Context.instance()
-        self._sock = self._ctx.socket(zmq.PUB)
-        self._sock.setsockopt(zmq.LINGER, 500)
-        try:
-            self._sock.bind(self.endpoint)
-        except zmq.ZMQError as exc:
-            self._sock.close(0)
-            raise ValueError(f"--camera {endpoint!r} cannot be bound: {exc}") from None
+        self._sock = bound_socket(zmq.PUB, self.endpoint, what="--camera", linger_ms=500)
         self.seq = 0
         self.counts = {"frames": 0, "episodes_started": 0, "episodes_ended": 0}
 
