@@ -1,5 +1,6 @@
-"""`ldvrl-bench agent ...`: models derived from trained DQNs (mirror-symmetrise, average, ensemble) and shipping
-one (``ship``). Each writes a model file that evaluate, export and ship take like any run's model."""
+"""`ldvrl-bench agent ...`: models derived from trained DQNs (mirror-symmetrise, average, ensemble, an ensemble's
+member) and shipping one (``ship``). Each writes a model file that evaluate, export and ship take like any run's
+model."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from ldvrl_bench.cli.export import ship_agent
 from ldvrl_bench.cli.options import named_files
 
 agent_app = typer.Typer(no_args_is_help=True, help="Trained agents: derive a model from DQN model files "
-                                                   "(mirror-symmetrise, average, ensemble) and ship one.")
+                                                   "(mirror-symmetrise, average, ensemble, member) and ship one.")
 
 
 def mirror_symmetrise(
@@ -79,7 +80,28 @@ def ensemble(
                f"(run seeds {seeds})")
 
 
+def member(
+    model: Path = typer.Argument(..., help="A Q-ensemble model file (e.g. weights/dqn-depth-stack.pt)."),
+    index: int = typer.Option(..., "--index", help="Which member: 0 to the member count - 1."),
+    out: Path = typer.Option(..., help="Destination .pt (a new file)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Write one member of a Q-ensemble as a plain single-network DQN model file.
+
+    The member's weights, unchanged, with ensemble_members 1: one forward pass per decision, the single
+    network the ensemble is made of. Evaluate, export and ship the new file like any model.
+    """
+    from ldvrl_bench.models.derive import ensemble_member
+
+    with named_files():
+        rec = ensemble_member(model, index, out, force=force)
+    source = rec["derived_from"].get("source") or {}
+    of = f" ({source['model']}, episode {source.get('episode')})" if "model" in source else ""
+    typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): member {index} of {model}{of}")
+
+
 agent_app.command("mirror-symmetrise")(mirror_symmetrise)
 agent_app.command("average")(average)
 agent_app.command("ensemble")(ensemble)
+agent_app.command("member")(member)
 agent_app.command("ship")(ship_agent)

@@ -1,7 +1,7 @@
 """Models derived from trained DQN model files, without training: the mirror-symmetrised network, the
-weight average of one run's snapshots, and the Q-ensemble of seeds of one setting
-(``ldvrl-bench weights mirror-symmetrise | average | ensemble``). Each writes a model file whose
-``derived_from`` names every source and its sha256.
+weight average of one run's snapshots, the Q-ensemble of seeds of one setting, and one member of such an
+ensemble as a plain network (``ldvrl-bench agent mirror-symmetrise | average | ensemble | member``). Each
+writes a model file whose ``derived_from`` names every source and its sha256.
 """
 
 from __future__ import annotations
@@ -166,3 +166,53 @@ def ensemble_models(srcs: list[str | os.PathLike[str]], dst: str | os.PathLike[s
     save_torch_file(out, dst_p)
     load_model(dst_p)  # the written file rebuilds
     return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": out["derived_from"]}
+
+
+def ensemble_member(src: str | os.PathLike[str], index: int, dst: str | os.PathLike[str], *,
+                    force: bool = False) -> dict[str, Any]:
+    """Write ``dst``: member ``index`` of the Q-ensemble model file ``src`` as a plain single-network DQN model.
+
+    Why: the shipped model is an ensemble of tuned single networks; one of them, flown alone, is the
+    single network beside it (its cost and its score), without the member's own snapshot file. The file is
+    ``src``'s record with ``agent_config.ensemble_members`` 1, ``ensemble_rule`` "mean" and ``ensemble_mirror``
+    false, and the policy's Q-network the member's ``members.K.*`` tensors without the prefix. Where ``src``
+    names its members (``derived_from.models``), the member's episode and run seed are restored and its entry
+    is kept in the new ``derived_from`` (which names ``src``, its sha256 and ``index``).
+
+    Raises:
+        ValueError: ``src`` is no DQN model file or no ensemble, ``index`` is outside 0 .. members - 1, or
+            ``dst`` exists (no ``force``) or is ``src`` itself.
+    """
+    src_p, dst_p = Path(src), Path(dst)
+    _, rec = load_model(src_p)  # refuses a damaged, unsafe or foreign file by name
+    if rec["algo"] != "dqn":
+        raise ValueError(f"{src_p} holds a {rec['algo']!r} agent; only a DQN Q-ensemble has members")
+    n = rec["agent_config"].get("ensemble_members", 1)
+    if n == 1:
+        raise ValueError(f"{src_p} is a single network, no ensemble (agent_config.ensemble_members is 1): "
+                         f"it has no members to take")
+    if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < n:
+        raise ValueError(f"--index {index!r} is out of range: {src_p} has {n} members, 0 to {n - 1}")
+    if dst_p.resolve() == src_p.resolve():
+        raise ValueError(f"--out {dst_p} is the source model itself: name a new file")
+    check_new_file(dst_p, force=force)
+    prefix = f"members.{index}."
+    q = {name[len(prefix):]: t for name, t in rec["policy"]["q"].items() if name.startswith(prefix)}
+    derived: dict[str, Any] = {"model": portable_path(src_p), "sha256": sha256_file(src_p), "member": index,
+                               "change": f"member {index} of a Q-ensemble of {n}, as a single network"}
+    out = dict(rec, agent_config={**rec["agent_config"], "ensemble_members": 1, "ensemble_rule": "mean",
+                                  "ensemble_mirror": False},
+               policy={**rec["policy"], "q": q})
+    sources = (rec.get("derived_from") or {}).get("models")
+    if isinstance(sources, list) and len(sources) == n and isinstance(sources[index], dict):
+        entry = sources[index]
+        derived["source"] = entry
+        if isinstance(entry.get("episode"), int):
+            out["episode"] = entry["episode"]
+        if "seed" in entry and isinstance(rec.get("run_config"), dict):
+            out["run_config"] = {**rec["run_config"], "seed": entry["seed"]}
+    out["derived_from"] = derived
+    dst_p.parent.mkdir(parents=True, exist_ok=True)
+    save_torch_file(out, dst_p)
+    load_model(dst_p)  # the written file rebuilds
+    return {"model": str(dst_p), "sha256": sha256_file(dst_p), "derived_from": derived}

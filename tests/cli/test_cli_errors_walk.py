@@ -83,6 +83,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench detector train": (["--data", MISSING, "--out", "out/run"], MISSING),
     "ldvrl-bench agent average": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/avg.pt"], f"{MISSING}.pt"),
     "ldvrl-bench agent ensemble": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/ens.pt"], f"{MISSING}.pt"),
+    "ldvrl-bench agent member": ([f"{MISSING}.pt", "--index", "0", "--out", "out/m.pt"], f"{MISSING}.pt"),
     "ldvrl-bench weights cfgs": (["--out", EXISTING], EXISTING),  # a file where a folder is asked for
     "ldvrl-bench weights ensure": (["--arch", "yolov9"], "yolov9"),
     "ldvrl-bench weights export-onnx": (["--cfg", f"{MISSING}.cfg", "--weights", f"{MISSING}.weights",
