@@ -3,7 +3,9 @@
 A spec is a small, versioned TOML file (``format = 1``) that names
 
 * its **trials**: training variants x seeds (each variant a set of ``ldvrl-bench train`` options over the
-  study's base ``[train]`` options), and/or evaluation-only candidates (a model file or a baseline policy);
+  study's base ``[train]`` options, or with ``recipe = "distill"`` a set of ``ldvrl-bench agent distill``
+  settings, ``distill_set``), and/or evaluation-only candidates (a model file or a baseline policy; a model with
+  ``reference = true`` and every baseline is flown beside the candidates, never chosen);
 * how every trial is **judged** on a validation split (``[validate]``: suite conditions and episodes);
 * its **selection rule** (``[select]``: the validation metric that picks one candidate);
 * its **sealed test split** (``[test]``): read once, for the chosen candidate only (the ledger enforces it);
@@ -47,13 +49,20 @@ import tomllib
 
 from ldvrl_bench.evaluation.suite import CONDITIONS, SEED_SETS, TEST_SPLITS, VALIDATION_SPLITS
 from ldvrl_bench.runs.config import new_run_configs
+from ldvrl_bench.training.distill import distill_config
 
 SPEC_FORMAT = 1
 #: The validation metrics a selection rule may maximise (suite summary fields, pooled over a trial's conditions).
 METRICS = ("success_rate", "mean_length", "mean_return")
 #: Training options a variant or ``[train]`` may set: the keyword arguments of ``runs.config.new_run_configs``.
 TRAIN_OPTIONS = ("algo", "encoder", "input_kind", "preset", "episodes", "env", "env_set", "env_preset", "agent_set",
-                 "precision", "checkpoint_every")
+                 "precision", "checkpoint_every", "recipe", "distill_set")
+#: How a variant's model is made: "rl" (``ldvrl-bench train``: the options above) or "distill" (``ldvrl-bench
+#: agent distill``: ``distill_set`` overrides of ``training.distill.DistillConfig``, the seed its ``seed``).
+RECIPES = ("rl", "distill")
+#: The options each recipe reads (a variant setting another recipe's option is refused by name).
+RECIPE_OPTIONS = {"rl": tuple(o for o in TRAIN_OPTIONS if o not in ("recipe", "distill_set")),
+                  "distill": ("recipe", "distill_set")}
 BASELINES = ("servo", "random")
 
 
@@ -110,6 +119,9 @@ class Candidate:
     name: str
     model: str | None = None
     policy: str | None = None
+    reference: bool = False
+    """a model flown beside the chosen candidate (on validation and on the test read), never chosen itself: what
+    the study's candidates are measured against (a baseline policy always is one)"""
 
 
 @dataclass(frozen=True)
@@ -146,8 +158,9 @@ class StudySpec:
         return [f"{v.name}-s{s}" for v in self.variants for s in v.seeds] + [c.name for c in self.candidates]
 
     def with_budget(self, budget: str | None) -> StudySpec:
-        """This spec under the named budget's overrides (``[budgets.NAME]``: ``episodes``, ``seeds``,
-        ``validate_episodes``, ``test_episodes``, and ``test = false``: a smoke budget that never reads the
+        """This spec under the named budget's overrides (``[budgets.NAME]``: ``episodes`` (RL variants),
+        ``distill_set`` (distillation variants' settings), ``seeds``, ``validate_episodes``, ``test_episodes``,
+        and ``test = false``: a smoke budget that never reads the
         sealed split, whose one look is kept for a real candidate); None keeps it as written."""
         if budget is None:
             return self
@@ -156,8 +169,14 @@ class StudySpec:
                              f"choose one of {sorted(self.budgets) or ['(none declared)']}")
         b = self.budgets[budget]
         episodes = {"episodes": b["episodes"]} if "episodes" in b else {}
-        train = dict(self.train, **episodes)
-        variants = tuple(replace(v, options={**v.options, **episodes},
+        train = dict(self.train, **episodes) if self.train.get("recipe", "rl") == "rl" else dict(self.train)
+
+        def budgeted(options: dict[str, Any]) -> dict[str, Any]:
+            if options.get("recipe", "rl") == "distill":  # its budget is distill settings, later ones winning
+                return {**options, "distill_set": tuple(options.get("distill_set", ())) + tuple(b.get("distill_set", ()))}
+            return {**options, **episodes}
+
+        variants = tuple(replace(v, options=budgeted(v.options),
                                  seeds=tuple(b["seeds"]) if "seeds" in b else v.seeds) for v in self.variants)
         validate = replace(self.validate, episodes=b.get("validate_episodes", self.validate.episodes))
         test = None if self.test is None or not b.get("test", True) else \
@@ -187,7 +206,7 @@ def _train_options(where: str, table: Any) -> dict[str, Any]:
         raise ValueError(f"{where} must be a table")
     _check_keys(where, table, TRAIN_OPTIONS + (("name", "seeds") if where.startswith("variants") else ()))
     out = {k: v for k, v in table.items() if k not in ("name", "seeds")}
-    for key in ("env_set", "agent_set"):
+    for key in ("env_set", "agent_set", "distill_set"):
         if key in out:
             out[key] = _str_list(f"{where}.{key}", out[key])
     return out
@@ -211,19 +230,30 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         opts = _train_options(f"variants[{k}]", v)
         merged = dict(train)
         for key, value in opts.items():
-            merged[key] = tuple(merged.get(key, ())) + value if key in ("env_set", "agent_set") else value
+            merged[key] = tuple(merged.get(key, ())) + value if key in ("env_set", "agent_set", "distill_set") \
+                else value
+        recipe = merged.get("recipe", "rl")
+        if recipe not in RECIPES:
+            raise ValueError(f"{here}.recipe {recipe!r}: choose one of {list(RECIPES)}")
+        foreign = sorted(set(merged) - set(RECIPE_OPTIONS[recipe]))
+        if foreign:
+            raise ValueError(f"{here}: {foreign} are not options of recipe {recipe!r} (it reads "
+                             f"{list(RECIPE_OPTIONS[recipe])})")
         variants.append(Variant(_name(f"{here}.name", v.get("name")), merged, _seeds(f"{here}.seeds", v.get("seeds"))))
     candidates = []
     for k, m in enumerate(doc.get("models", [])):
         here = f"{where}: models[{k}]"
         if not isinstance(m, dict):
             raise ValueError(f"{here} must be a table")
-        _check_keys(here, m, ("name", "model", "policy"))
+        _check_keys(here, m, ("name", "model", "policy", "reference"))
+        if not isinstance(m.get("reference", False), bool):
+            raise ValueError(f"{here}.reference must be true or false, got {m['reference']!r}")
         if ("model" in m) == ("policy" in m):
             raise ValueError(f"{here}: give exactly one of model (a .pt file) or policy ({', '.join(BASELINES)})")
         if "policy" in m and m["policy"] not in BASELINES:
             raise ValueError(f"{here}.policy {m['policy']!r}: choose one of {list(BASELINES)}")
-        candidates.append(Candidate(_name(f"{here}.name", m.get("name")), m.get("model"), m.get("policy")))
+        candidates.append(Candidate(_name(f"{here}.name", m.get("name")), m.get("model"), m.get("policy"),
+                                    bool(m.get("reference", False)) or "policy" in m))
     names = [f"{v.name}-s{s}" for v in variants for s in v.seeds] + [c.name for c in candidates]
     if not names:
         raise ValueError(f"{where}: declare at least one [[variants]] or [[models]] entry")
@@ -251,7 +281,9 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         raise ValueError(f"{where}: [budgets] must hold tables, e.g. [budgets.quick]")
     for bname, b in budgets.items():
         _check_keys(f"{where}: [budgets.{bname}]", b,
-                    ("episodes", "seeds", "validate_episodes", "test_episodes", "test"))
+                    ("episodes", "seeds", "validate_episodes", "test_episodes", "test", "distill_set"))
+        if "distill_set" in b:
+            _str_list(f"{where}: [budgets.{bname}].distill_set", b["distill_set"])
         if not isinstance(b.get("test", True), bool):
             raise ValueError(f"{where}: [budgets.{bname}].test must be true or false, got {b['test']!r}")
         if "seeds" in b:
@@ -260,7 +292,10 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
                      metric, test, report, budgets, text)
     for v in spec.variants:  # every variant's configs are built (and so type-checked) now, not mid-study
         try:
-            new_run_configs(**{**v.options, "seed": 0})
+            if v.options.get("recipe", "rl") == "distill":
+                distill_config(v.options.get("distill_set", ()), seed=0)
+            else:
+                new_run_configs(**{**v.options, "seed": 0})
         except (ValueError, TypeError) as e:
             raise ValueError(f"{where}: variant {v.name!r}: {e}") from None
     return spec

@@ -20,7 +20,7 @@ from ldvrl_bench.studies.executor import RayExecutor, SerialExecutor
 from ldvrl_bench.studies.ledger import Ledger, machine_ledger_path
 from ldvrl_bench.studies.spec import StudySpec
 from ldvrl_bench.studies.store import CHOICE, TEST, TRIALS_DIR, Store, study_lock
-from ldvrl_bench.studies.trials import code_version, judge, run_trial, tasks_of
+from ldvrl_bench.studies.trials import code_version, judge, resolve_model, run_trial, tasks_of
 from ldvrl_runtime.errors import Interrupted
 from ldvrl_runtime.fileio import write_json_atomic
 from ldvrl_runtime.provenance import read_json_key, result_record
@@ -50,10 +50,10 @@ def trial_states(spec: StudySpec, store: Store) -> list[dict[str, Any]]:
 
 
 def candidates(spec: StudySpec, store: Store) -> list[dict[str, Any]]:
-    """Per candidate (a variant over its seeds, or a model candidate; baselines are references, not
-    candidates) whose every trial is done: its validation summary pooled over its trials' episodes."""
+    """Per candidate (a variant over its seeds, or a model candidate; baselines and ``reference`` models are
+    references, not candidates) whose every trial is done: its validation summary pooled over its trials' episodes."""
     states = trial_states(spec, store)
-    names = [v.name for v in spec.variants] + [c.name for c in spec.candidates if c.policy is None]
+    names = [v.name for v in spec.variants] + [c.name for c in spec.candidates if not c.reference]
     out = []
     for name in names:
         mine = [s for s in states if s["variant"] == name]
@@ -89,7 +89,7 @@ def select(spec: StudySpec, store: Store) -> dict[str, Any] | None:
 
 def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str, Any]:
     """The one read of the sealed test split for the chosen candidate (ledger first), beside the spec's
-    baselines on the same episodes."""
+    baselines and reference models on the same episodes; the ledger's one-candidate rule is for the chosen one."""
     assert spec.test is not None
     chosen = next(c for c in candidates(spec, store) if c["candidate"] == choice["chosen"])
     ledger = Ledger(store.dir, shared=machine_ledger_path())
@@ -97,7 +97,10 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
     judging = {"split": spec.test.split, "conditions": list(spec.test.conditions), "episodes": spec.test.episodes,
                "env": spec.train.get("env", "uav")}
     baselines = [c.policy for c in spec.candidates if c.policy is not None]
-    res = judge(chosen["model_files"], [p for p in baselines if p is not None], judging)
+    references = {c.name: str(resolve_model(c.model)) for c in spec.candidates if c.reference and c.model is not None}
+    res = judge(chosen["model_files"] + [m for m in references.values() if m not in chosen["model_files"]],
+                [p for p in baselines if p is not None], judging)
+    ref_label = {m: name for name, m in references.items()}
     episodes = [e for c in res["cells"] if c["policy"] in chosen["model_files"] for e in c["episodes"]]
     by_condition = {}
     for cond in judging["conditions"]:
@@ -106,9 +109,9 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
         by_condition[cond] = summarize(mine)
     return {"split": spec.test.split, "candidate": chosen["candidate"], "models": chosen["models"],
             "summary": summarize(episodes), "conditions": by_condition,
-            "baselines": {p: res["pooled"][p] for p in res["pooled"] if p not in chosen["model_files"]},
-            "cells": [{"policy": c["policy"], "condition": c["condition"], "summary": c["summary"]}
-                      for c in res["cells"]]}
+            "baselines": {ref_label.get(p, p): res["pooled"][p] for p in res["pooled"] if p not in chosen["model_files"]},
+            "cells": [{"policy": ref_label.get(c["policy"], c["policy"]), "condition": c["condition"],
+                       "summary": c["summary"]} for c in res["cells"]]}
 
 
 def run_study(spec: StudySpec, out: Path, *, executor: SerialExecutor | RayExecutor, budget: str | None = None,

@@ -2,14 +2,14 @@
 executor runs): train the variant at its seed, or take the candidate's model or baseline, then fly it on the
 study's validation split.
 
-A trial task (:func:`tasks_of`) is ``{"name", "kind": "train" | "model" | "policy", "options" (train options
-with the seed), "model", "policy", "validate" ({"split", "conditions", "episodes"}), "run_dir", "threads",
+A trial task (:func:`tasks_of`) is ``{"name", "kind": "train" | "distill" | "model" | "policy", "options" (train
+options with the seed; a distillation's ``{"distill_set", "seed"}``), "model", "policy", "validate" ({"split", "conditions", "episodes"}), "run_dir", "threads",
 "config_key", "key"}``. ``config_key`` is the sha256 of everything that makes the trial this trial (its config
 and its judging), ``key`` that and the code version: a finished trial whose record holds the same key is
 never run again; one whose config is the same but whose code is older still reports (its record says so).
 
 A training trial resumes its own run folder: a study killed mid-trial continues that trial from its last
-checkpoint, exactly as ``ldvrl-bench train --resume`` would.
+checkpoint, exactly as ``ldvrl-bench train --resume`` would (a distillation from its last finished round).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from ldvrl_bench.evaluation.evaluate import summarize
 from ldvrl_bench.evaluation.suite import run_suite
 from ldvrl_bench.runs.config import new_run_configs
 from ldvrl_bench.studies.spec import StudySpec, canonical
+from ldvrl_bench.training.distill import distill, distill_config
 from ldvrl_bench.training.loop import train
 from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.paths import checkout_root
@@ -67,7 +68,10 @@ def tasks_of(spec: StudySpec, trials_dir: Path, threads: int = 1) -> list[Task]:
     for v in spec.variants:
         for seed in v.seeds:
             name = f"{v.name}-s{seed}"
-            tasks.append({"name": name, "kind": "train", "variant": v.name, "options": {**v.options, "seed": seed},
+            kind = "distill" if v.options.get("recipe", "rl") == "distill" else "train"
+            options = {"distill_set": list(v.options.get("distill_set", ())), "seed": seed} if kind == "distill" \
+                else {**v.options, "seed": seed}
+            tasks.append({"name": name, "kind": kind, "variant": v.name, "options": options,
                           "validate": validate, "run_dir": str(trials_dir / name / "run"), "threads": threads})
     for c in spec.candidates:
         kind = "model" if c.model is not None else "policy"
@@ -119,6 +123,15 @@ def run_trial(task: Task) -> dict[str, Any]:
         training = {k: res.summary.get(k) for k in TRAINING_FIELDS if k in res.summary}
         training["wall_s"] = res.summary.get("time_s", {}).get("wall_s")
         model: str | None = str(run_dir / "model.pt")
+    elif task["kind"] == "distill":
+        run_dir = Path(task["run_dir"])
+        cfg = distill_config(task["options"]["distill_set"], seed=task["options"]["seed"],
+                             threads=int(task.get("threads", 1)))
+        res = distill(cfg, run_dir, resume=(run_dir / "distill.json").is_file(), progress=False)
+        last = res["rounds"][-1]
+        training = {"rounds": len(res["rounds"]), "states": res["states"], "agreement_last_round": last["agreement"],
+                    "wall_s": res["time_s"]["wall_s"]}
+        model = str(run_dir / "model.pt")
     elif task["kind"] == "model":
         model = task["model"]
     else:
