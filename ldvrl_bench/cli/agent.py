@@ -1,6 +1,6 @@
-"""`ldvrl-bench agent ...`: models derived from trained DQNs (mirror-symmetrise, average, ensemble, an ensemble's
-member) and shipping one (``ship``). Each writes a model file that evaluate, export and ship take like any run's
-model."""
+"""`ldvrl-bench agent ...`: models derived from trained DQNs (mirror-symmetrise, average, ensemble, an
+ensemble's member, a distilled single network) and shipping one (``ship``). Each writes a model file that
+evaluate, export and ship take like any run's model."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from ldvrl_bench.cli.export import ship_agent
 from ldvrl_bench.cli.options import named_files
 
 agent_app = typer.Typer(no_args_is_help=True, help="Trained agents: derive a model from DQN model files "
-                                                   "(mirror-symmetrise, average, ensemble, member) and ship one.")
+                                                   "(mirror-symmetrise, average, ensemble, member, distill) and "
+                                                   "ship one.")
 
 
 def mirror_symmetrise(
@@ -100,8 +101,38 @@ def member(
     typer.echo(f"wrote {rec['model']} (sha256 {rec['sha256'][:12]}): member {index} of {model}{of}")
 
 
+def distill(
+    out: Path = typer.Option(..., help="The run folder (new, or one to --resume)."),
+    teacher: str = typer.Option("weights/dqn-depth-stack.pt", help="The model file whose greedy actions the "
+                                "student learns (default: the shipped ensemble)."),
+    seed: int = typer.Option(0, help="Seeds the student (its starting member), the episodes and the sampling."),
+    set_: list[str] = typer.Option([], "--set", help="A setting of the recipe, FIELD=VALUE (repeatable): rounds, "
+                                   "episodes_per_round, teacher_mix, epochs, batch_size, learning_rate, init "
+                                   "(member / fresh), mirror_augment, extra_conditions, extra_fraction, threads."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out after its last finished round."),
+) -> None:
+    """Distil a model (the shipped Q-ensemble by default) into ONE network of its members' architecture (DAgger).
+
+    The teacher flies round 0 of its own training distribution; each later round the student flies more of each
+    episode and the teacher labels every state; after each round the student learns the teacher's actions on
+    everything gathered (mirror-augmented). Writes --out/model.pt (evaluate, export and ship it like any model),
+    rounds.jsonl (per round: states, agreement with the teacher, rollouts' success, loss) and resumable rounds.
+    """
+    from ldvrl_bench.training.distill import distill as run_distill
+    from ldvrl_bench.training.distill import distill_config
+
+    cfg = distill_config(set_, teacher=teacher, seed=seed)
+    with named_files():
+        res = run_distill(cfg, out, resume=resume)
+    last = res["rounds"][-1]
+    typer.echo(f"wrote {res['model']} (sha256 {res['sha256'][:12]}): {len(res['rounds'])} rounds, {res['states']:,} "
+               f"labelled states, {res['time_s']['wall_s']:.0f} s; last round: the student agrees with the teacher "
+               f"on {last['agreement']:.3f} of the states, its rollouts succeed {last['success_rate']:.2f}")
+
+
 agent_app.command("mirror-symmetrise")(mirror_symmetrise)
 agent_app.command("average")(average)
 agent_app.command("ensemble")(ensemble)
 agent_app.command("member")(member)
+agent_app.command("distill")(distill)
 agent_app.command("ship")(ship_agent)

@@ -173,7 +173,8 @@ class StudySpec:
 
         def budgeted(options: dict[str, Any]) -> dict[str, Any]:
             if options.get("recipe", "rl") == "distill":  # its budget is distill settings, later ones winning
-                return {**options, "distill_set": tuple(options.get("distill_set", ())) + tuple(b.get("distill_set", ()))}
+                return {**options,
+                        "distill_set": tuple(options.get("distill_set", ())) + tuple(b.get("distill_set", ()))}
             return {**options, **episodes}
 
         variants = tuple(replace(v, options=budgeted(v.options),

@@ -109,7 +109,8 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
         by_condition[cond] = summarize(mine)
     return {"split": spec.test.split, "candidate": chosen["candidate"], "models": chosen["models"],
             "summary": summarize(episodes), "conditions": by_condition,
-            "baselines": {ref_label.get(p, p): res["pooled"][p] for p in res["pooled"] if p not in chosen["model_files"]},
+            "baselines": {ref_label.get(p, p): res["pooled"][p] for p in res["pooled"]
+                          if p not in chosen["model_files"]},
             "cells": [{"policy": ref_label.get(c["policy"], c["policy"]), "condition": c["condition"],
                        "summary": c["summary"]} for c in res["cells"]]}
 

@@ -2,11 +2,12 @@
 executor runs): train the variant at its seed, or take the candidate's model or baseline, then fly it on the
 study's validation split.
 
-A trial task (:func:`tasks_of`) is ``{"name", "kind": "train" | "distill" | "model" | "policy", "options" (train
-options with the seed; a distillation's ``{"distill_set", "seed"}``), "model", "policy", "validate" ({"split", "conditions", "episodes"}), "run_dir", "threads",
-"config_key", "key"}``. ``config_key`` is the sha256 of everything that makes the trial this trial (its config
-and its judging), ``key`` that and the code version: a finished trial whose record holds the same key is
-never run again; one whose config is the same but whose code is older still reports (its record says so).
+A trial task (:func:`tasks_of`) is ``{"name", "kind": "train" | "distill" | "model" | "policy", "options"
+(train options with the seed; a distillation's ``{"distill_set", "seed"}``), "model", "policy", "validate"
+({"split", "conditions", "episodes"}), "run_dir", "threads", "config_key", "key"}``. ``config_key`` is the sha256 of
+everything that makes the trial this trial (its config and its judging), ``key`` that and the code version: a
+finished trial whose record holds the same key is never run again; one whose config is the same but whose
+code is older still reports (its record says so).
 
 A training trial resumes its own run folder: a study killed mid-trial continues that trial from its last
 checkpoint, exactly as ``ldvrl-bench train --resume`` would (a distillation from its last finished round).

@@ -152,7 +152,8 @@ def resolve_teacher(path: str) -> Path:
     if not p.is_file() and not p.is_absolute() and checkout_root() is not None:
         p = checkout_root() / p  # type: ignore[operator]
     if not p.is_file():
-        raise ValueError(f"distill teacher {path} does not exist (give a DQN model file, e.g. weights/dqn-depth-stack.pt)")
+        raise ValueError(f"distill teacher {path} does not exist (give a DQN model file, e.g. "
+                         f"weights/dqn-depth-stack.pt)")
     return p
 
 
@@ -231,6 +232,18 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
     return {"codes": np.stack(codes), "boxes": np.stack(boxes), "labels": labels_a.astype(np.int64)}, stats
 
 
+def mirror_batch(frames: torch.Tensor, boxes: torch.Tensor, actions: torch.Tensor, flip: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The samples where ``flip`` (B,) is true mirrored left-right: frames (B, C, H, W) flipped, normalised boxes
+    (B, 4) mirrored (:func:`ldvrl_bench.agents.networks.mirror_boxes`), actions through
+    :data:`ldvrl_runtime.actions.MIRRORED_ACTION`; the others as they are. A mirror-symmetric teacher's action on
+    a mirrored state is the mirrored action, so a flipped sample keeps a true label."""
+    mirror = torch.tensor(MIRRORED_ACTION, dtype=torch.long)
+    return (torch.where(flip[:, None, None, None], torch.flip(frames, dims=(3,)), frames),
+            torch.where(flip[:, None], mirror_boxes(boxes), boxes),
+            torch.where(flip, mirror[actions], actions))
+
+
 def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], spec: FrameSpec,
                  student: QNetwork, optimiser: torch.optim.Optimizer, channels_last: bool) -> dict[str, Any]:
     """``epochs`` passes over every round's data so far; the mean loss and accuracy of the last pass."""
@@ -239,7 +252,6 @@ def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], 
     labels = np.concatenate([d["labels"] for d in data])
     rng = np.random.default_rng([cfg.seed, k, 2])
     torch.manual_seed(int(rng.integers(2**31)))
-    mirror = torch.tensor(MIRRORED_ACTION, dtype=torch.long)
     loss_fn = nn.CrossEntropyLoss()
     student.train()
     last_loss, last_acc = [], []
@@ -252,10 +264,7 @@ def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], 
                                     .astype(np.float32))
             y = torch.from_numpy(labels[idx])
             if cfg.mirror_augment:
-                flip = torch.from_numpy(rng.random(len(idx)) < 0.5)
-                frames = torch.where(flip[:, None, None, None], torch.flip(frames, dims=(3,)), frames)
-                nbox = torch.where(flip[:, None], mirror_boxes(nbox), nbox)
-                y = torch.where(flip, mirror[y], y)
+                frames, nbox, y = mirror_batch(frames, nbox, y, torch.from_numpy(rng.random(len(idx)) < 0.5))
             if channels_last:
                 frames = frames.contiguous(memory_format=torch.channels_last)
             logits = student(frames, nbox)
@@ -377,4 +386,4 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
     return summary
 
 
-__all__ = ["DistillConfig", "distill", "distill_config", "resolve_teacher"]
+__all__ = ["DistillConfig", "distill", "distill_config", "mirror_batch", "resolve_teacher"]

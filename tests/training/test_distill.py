@@ -1,0 +1,157 @@
+"""`ldvrl_bench.training.distill` and `ldvrl-bench agent distill`: DAgger distillation of a Q-ensemble into one
+network, on the toy task with a tiny cautious mirrored ensemble as the teacher (the shipped model's rule)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from cli_output import one_line_error
+from toy_teacher import SPEC, toy_teacher
+from typer.testing import CliRunner
+
+from ldvrl_bench.agents.networks import QNetwork, mirror_boxes
+from ldvrl_bench.cli import app
+from ldvrl_bench.runs.model_files import load_model
+from ldvrl_bench.training.distill import DistillConfig, _episode_settings, distill, distill_config, mirror_batch
+from ldvrl_runtime.actions import Action
+from ldvrl_runtime.detectors.model_files import sha256_file
+from ldvrl_runtime.frames import codes_to_input, normalize_bbox
+
+runner = CliRunner(env={"COLUMNS": "250"})
+
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory):
+    return toy_teacher(tmp_path_factory.mktemp("teacher"))
+
+
+def _cfg(teacher, **kw) -> DistillConfig:
+    return distill_config(teacher=str(teacher), **{"rounds": 1, "episodes_per_round": 2, "epochs": 1, **kw})
+
+
+def _teacher_actions(teacher, codes, boxes):
+    """The teacher's greedy actions computed here, straight from its loaded network."""
+    agent, _ = load_model(teacher)
+    frames = torch.from_numpy(codes_to_input(codes, SPEC))
+    nbox = torch.from_numpy(np.stack([normalize_bbox(b, SPEC.width, SPEC.height) for b in boxes]).astype(np.float32))
+    with torch.no_grad():
+        return agent.q(frames, nbox).argmax(dim=1).numpy()
+
+
+def test_a_run_writes_one_network_labelled_by_the_teacher_with_its_rounds(tmp_path, teacher):
+    res = distill(_cfg(teacher, teacher_mix=0.25, seed=1), tmp_path / "d", progress=False)
+    agent, rec = load_model(tmp_path / "d" / "model.pt")
+    assert isinstance(agent.q, QNetwork)  # one network, not an ensemble
+    assert rec["agent_config"]["ensemble_members"] == 1 and rec["agent_config"]["ensemble_mirror"] is False
+    assert rec["derived_from"]["sha256"] == sha256_file(teacher)
+    assert rec["episode"] == 4  # 2 rounds x 2 episodes
+    rows = [json.loads(x) for x in (tmp_path / "d" / "rounds.jsonl").read_text().splitlines()]
+    assert [r["round"] for r in rows] == [0, 1]
+    assert rows[0]["teacher_mix"] == 1.0 and rows[0]["student_steps"] == 0  # round 0: the teacher flies it all
+    assert rows[1]["teacher_mix"] == 0.25  # 0.25 ** 1, not the default 0.5
+    assert rows[1]["states_trained"] == rows[0]["states"] + rows[1]["states"]  # the aggregate, not the last round
+    for k, row in enumerate(rows):
+        with np.load(tmp_path / "d" / "data" / f"round-{k:03d}.npz") as z:
+            codes, boxes, labels = z["codes"], z["boxes"], z["labels"]
+        assert len(labels) == row["states"]
+        np.testing.assert_array_equal(labels, _teacher_actions(teacher, codes, boxes))
+    assert res["states"] == rows[0]["states"] + rows[1]["states"]
+
+
+def test_a_student_starts_from_the_member_its_seed_names(tmp_path, teacher):
+    """init=member: seed 4 of 3 members starts from member 1; before any step its Q-values are that member's."""
+    from ldvrl_bench.training.distill import _student_from
+
+    agent, _ = load_model(teacher)
+    student = _student_from(agent.q, distill_config(teacher=str(teacher), seed=4), SPEC)
+    x, b = torch.rand(2, 2, 32, 32), torch.rand(2, 4)
+    with torch.no_grad():
+        torch.testing.assert_close(student(x, b), agent.q.members[1](x, b))
+        assert not torch.allclose(student(x, b), agent.q.members[0](x, b))
+
+
+def test_mirror_batch_flips_only_the_chosen_samples_and_keeps_a_symmetric_teachers_label(teacher):
+    agent, _ = load_model(teacher)
+    g = torch.Generator().manual_seed(3)
+    frames, boxes = torch.rand(6, 2, 32, 32, generator=g), torch.rand(6, 4, generator=g) * 0.5
+    with torch.no_grad():
+        labels = agent.q(frames, boxes).argmax(dim=1)
+    flip = torch.tensor([True, False, True, False, False, True])
+    f2, b2, y2 = mirror_batch(frames, boxes, labels, flip)
+    torch.testing.assert_close(f2[1], frames[1])
+    torch.testing.assert_close(f2[0], torch.flip(frames[0], dims=(2,)))
+    torch.testing.assert_close(b2[2], mirror_boxes(boxes[2:3])[0])
+    right_left = torch.tensor([int(Action.MOVE_RIGHT), int(Action.TURN_LEFT), int(Action.HOVER)])
+    _, _, mirrored = mirror_batch(frames[:3], boxes[:3], right_left, torch.tensor([True, True, True]))
+    assert mirrored.tolist() == [int(Action.MOVE_LEFT), int(Action.TURN_RIGHT), int(Action.HOVER)]
+    with torch.no_grad():  # the teacher votes on both mirror images: its action on a flipped state is y2
+        assert agent.q(f2, b2).argmax(dim=1).tolist() == y2.tolist()
+
+
+def test_a_killed_run_resumes_after_its_last_round_to_the_same_weights(tmp_path, teacher):
+    cfg = _cfg(teacher, seed=2)
+    distill(cfg, tmp_path / "whole", progress=False)
+    distill(cfg, tmp_path / "killed", progress=False)
+    killed = tmp_path / "killed"  # as if killed during round 1: its files of round 1 never written
+    (killed / "checkpoints" / "round-001.pt").unlink()
+    (killed / "data" / "round-001.npz").unlink()
+    (killed / "model.pt").unlink()
+    lines = (killed / "rounds.jsonl").read_text().splitlines()
+    (killed / "rounds.jsonl").write_text(lines[0] + "\n")
+    with pytest.raises(ValueError, match="already holds a distillation"):
+        distill(cfg, killed, progress=False)  # without resume: refused, nothing overwritten
+    distill(cfg, killed, resume=True, progress=False)
+    a, _ = load_model(tmp_path / "whole" / "model.pt")
+    b, _ = load_model(killed / "model.pt")
+    for (name, t), (_, u) in zip(a.q.state_dict().items(), b.q.state_dict().items(), strict=True):
+        assert torch.equal(t, u), name
+    with pytest.raises(ValueError, match="another config"):
+        distill(_cfg(teacher, seed=3), killed, resume=True, progress=False)
+
+
+def test_extra_conditions_fly_their_share_of_each_round_in_a_seeded_order():
+    cfg = DistillConfig(episodes_per_round=10, extra_conditions=("on-path", "speed-2.5"), extra_fraction=0.3)
+    settings = _episode_settings(cfg, 0)
+    assert len(settings) == 10
+    assert settings.count("on-path") == 2 and settings.count("speed-2.5") == 1 and settings.count(None) == 7
+    assert _episode_settings(cfg, 0) == settings  # the same round: the same order
+    assert sorted(map(str, _episode_settings(cfg, 1))) == sorted(map(str, settings))
+    assert _episode_settings(DistillConfig(episodes_per_round=10), 0) == [None] * 10
+
+
+@pytest.mark.parametrize(("overrides", "named"), [
+    (["rounds=-1"], "rounds=-1"), (["teacher_mix=1.5"], "teacher_mix=1.5"), (["init=warm"], "init='warm'"),
+    (['extra_conditions=["no-such"]'], "no-such"), (["extra_fraction=0.2"], "extra_fraction=0.2"),
+    (["episodes_per_round=0"], "episodes_per_round=0"), (["learning_rate=0"], "learning_rate=0"),
+    (["nope=1"], "'nope'"), (["epochs=two"], "epochs"),
+])
+def test_bad_settings_are_refused_by_name(overrides, named):
+    with pytest.raises(ValueError, match=named.replace("[", r"\[").replace("(", r"\(")):
+        distill_config(overrides)
+
+
+def test_the_out_folder_is_never_taken_over(tmp_path, teacher):
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not a distillation folder"):
+        distill(_cfg(teacher), tmp_path / "busy", progress=False)
+    assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
+
+
+def test_agent_distill_cli_writes_the_model_and_refuses_bad_input_in_one_line(tmp_path, teacher):
+    r = runner.invoke(app, ["agent", "distill", "--teacher", str(teacher), "--out", str(tmp_path / "c"), "--seed", "5",
+                            "--set", "rounds=0", "--set", "episodes_per_round=1", "--set", "epochs=1"])
+    assert r.exit_code == 0, r.output
+    assert "1 rounds" in r.output and (tmp_path / "c" / "model.pt").is_file()
+    assert json.loads((tmp_path / "c" / "distill.json").read_text())["distill"]["seed"] == 5
+    for args, named in ((["--set", "rounds=x"], "rounds"), (["--teacher", str(tmp_path / "none.pt")], "none.pt"),
+                        (["--set", "init=warm"], "init")):
+        out = tmp_path / "bad"
+        shutil.rmtree(out, ignore_errors=True)
+        r = runner.invoke(app, ["agent", "distill", "--teacher", str(teacher), "--out", str(out), *args])
+        assert r.exit_code == 2, r.output
+        assert named in one_line_error(r)
