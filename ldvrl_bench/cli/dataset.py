@@ -129,3 +129,33 @@ def bag(
     typer.echo(f"wrote {res['path']} ({res['bytes']} bytes, {res['depth_encoding']} depth): {res['decisions']} "
                f"decisions in {plural(len(res['episodes']), 'episode')} [{outcomes}]; replay: ldvrl-run --model "
                f"{res['model']} --source {res['path']}")
+
+
+@dataset_app.command("mcap-info")
+def mcap_info(
+    path: Path = typer.Argument(..., help="An .mcap file: a flight recording (ldvrl-run --record) or a bag."),
+    out: Path | None = typer.Option(None, help="Also write the summary as a JSON result file here (new file)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+) -> None:
+    """Channels (topic, schema, message count), time span, episodes and metadata of an MCAP file."""
+    from ldvrl_runtime.fileio import check_new_file, write_json_atomic
+    from ldvrl_runtime.io.flight_mcap import mcap_summary
+    from ldvrl_runtime.paths import portable_path
+    from ldvrl_runtime.provenance import result_record
+
+    if out is not None:
+        check_new_file(out, force=force)
+    info = mcap_summary(path)
+    if out is not None:
+        command = f"ldvrl-bench dataset mcap-info {portable_path(path)} --out {portable_path(out)}"
+        write_json_atomic(out, {**result_record("dataset mcap-info", info, config={"file": portable_path(path)}),
+                                "command": command})
+    width = max(len(c["topic"]) for c in info["channels"]) if info["channels"] else 5
+    typer.echo(f"{info['file']}: {info['bytes']} bytes, {info['messages']} messages over {info['duration_s']:g} s")
+    for c in info["channels"]:
+        typer.echo(f"  {c['topic']:<{width}}  {c['schema'] or '-':<26} {c['message_encoding']:<5} {c['messages']:>7}")
+    for e in info["episodes"]:
+        typer.echo(f"  episode {e['episode']} (env seed {e['env_seed']}): {e['outcome']}, {e['length']} steps")
+    ended = info["metadata"].get("ldvrl", {}).get("ended")
+    if ended:
+        typer.echo(f"  recording ended: {ended}")

@@ -33,14 +33,19 @@ def serve_cmd(
     out: Path | None = typer.Option(None, help="Write the result record (episodes, latency, the vehicle's "
                                     "counts) to this .json file."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    record: Path | None = typer.Option(None, help="Also record the flight for Foxglove as a new .mcap file: frames, "
+                                       "the true box, the set-points flown, poses (extra [foxglove])."),
 ) -> None:
     """Run the world on the wall clock as a PX4-flavoured vehicle (docs/flight.md, "sim serve")."""
+    import contextlib
+
     from ldvrl_bench.runs.config import apply_env_overrides, parse_assignments
     from ldvrl_bench.sim.config import EnvConfig
     from ldvrl_bench.sim.mavlink_vehicle import VehicleConfig
     from ldvrl_bench.sim.serve import ControlServer, ServedSim, serve
     from ldvrl_runtime.fileio import write_json_atomic
     from ldvrl_runtime.io import mavlink_wire as wire
+    from ldvrl_runtime.io.flight_mcap import FlightRecorder, check_record_path, require_mcap
     from ldvrl_runtime.io.zmq_camera import CameraPublisher, check_endpoint
     from ldvrl_runtime.paths import shipped_or_given
     from ldvrl_runtime.policy import OnnxPolicy
@@ -54,6 +59,11 @@ def serve_cmd(
         raise ValueError(f"--camera and --control are both {camera!r}: give two addresses")
     if out is not None and out.exists():
         raise ValueError(f"{out} exists: choose another --out (result files are never overwritten)")
+    if record is not None:
+        check_record_path(record)
+        require_mcap()
+        if out is not None and out.resolve() == record.resolve():
+            raise ValueError(f"--out {out} and --record {record} are the same path: name two different ones")
     seed_list = parse_seeds(seeds)
     env_kwargs = apply_env_overrides("uav", {}, parse_assignments(env_set, "--env-set"))
     if model is not None:
@@ -67,14 +77,17 @@ def serve_cmd(
     publisher = controller = None
     t0 = time.monotonic()
     records: list[dict] = []
+    recorder = None if record is None else FlightRecorder(record, poses=served.poses, info={
+        "command": "sim serve", "mavlink": mavlink, "camera": camera, "seeds": seeds})
     try:
         publisher = CameraPublisher(camera)
         controller = ControlServer(served, control)
         print(f"sim serve: MAVLink {mavlink}, camera {camera}, control {control}; {episodes} episode(s), waiting "
               f"up to {offboard_wait:g} s for OFFBOARD", file=sys.stderr, flush=True)
-        records = serve(served, publisher, on_episode=lambda r: print(
-            f"sim serve: episode {r['episode']} (env seed {r['env_seed']}): {r['outcome']}, {r['length']} steps",
-            file=sys.stderr, flush=True))
+        with recorder if recorder is not None else contextlib.nullcontext():
+            records = serve(served, publisher, recorder=recorder, on_episode=lambda r: print(
+                f"sim serve: episode {r['episode']} (env seed {r['env_seed']}): {r['outcome']}, {r['length']} steps",
+                file=sys.stderr, flush=True))
     finally:
         wall_s = time.monotonic() - t0
         described = served.describe()
@@ -91,10 +104,12 @@ def serve_cmd(
                "outcomes": {o: sum(r["outcome"] == o for r in records)
                             for o in sorted({str(r["outcome"]) for r in records})},
                "frame_to_setpoint_ms": described["frame_to_setpoint_ms"], "wall_s": round(wall_s, 3)}
+    if recorder is not None:
+        summary["recording"] = recorder.describe()
     results = {**summary, "per_episode": records, "source": described, "camera": camera_desc}
     config = {"mavlink": mavlink, "camera": camera, "control": control, "episodes": episodes, "seeds": seed_list,
               "env_set": list(env_set), "model": str(model) if model else None, "offboard_wait_s": offboard_wait,
-              "start_in_offboard": start_in_offboard}
+              "start_in_offboard": start_in_offboard, "record": str(record) if record is not None else None}
     if out is not None:
         write_json_atomic(out, result_record("sim serve", results, config=config, seed=seed_list[0]))
     if as_json:
@@ -102,6 +117,9 @@ def serve_cmd(
     else:
         typer.echo(f"sim serve: {summary['episodes']} episode(s), success rate {summary['success_rate']}, "
                    f"outcomes {summary['outcomes']}, frame -> set-point {summary['frame_to_setpoint_ms']}")
+        if recorder is not None:
+            typer.echo(f"sim serve: recorded {record} ({sum(recorder.counts.values())} messages on "
+                       f"{len(recorder.counts)} channels)")
 
 
 @sim_app.command("compare")

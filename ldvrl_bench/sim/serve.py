@@ -13,7 +13,10 @@ another process (``ldvrl-run --source zmq:tcp://127.0.0.1:5570 --sink mavlink --
 Episodes: the evaluation env seeds of ``--seeds`` (``evaluate``'s), one after the other. The first one
 starts when the vehicle enters OFFBOARD (a companion took control), or after ``offboard_wait_s`` in any case;
 until then the vehicle holds at the first episode's start pose and answers the link. Episode control on a
-REP socket beside the camera (:class:`ControlServer`: status, reset to a seed, stop).
+REP socket beside the camera (:class:`ControlServer`: status, reset to a seed, stop). With a flight recorder
+(``--record FLIGHT.mcap``, :mod:`ldvrl_runtime.io.flight_mcap`), :func:`serve` also records every frame, the
+target's true box (the segmentation mask's, at each decide frame), the set-point the vehicle flew at each step,
+and the vehicle's and target's poses; there is no tracker here, so no decision channel.
 
 Not modelled beyond the env: the world steps in 0.5 s chunks, so telemetry changes twice a second (it is
 sent at 20 Hz); the multirotor does not tilt (roll = pitch = 0).
@@ -29,8 +32,10 @@ from typing import Any
 from ldvrl_bench.sim.mavlink_source import SimMavlinkSource
 from ldvrl_bench.sim.mavlink_vehicle import Setpoint, VehicleConfig
 from ldvrl_runtime.actions import ActionSpeeds, VelocityCommand
+from ldvrl_runtime.detectors.base import detection_to_box
+from ldvrl_runtime.detectors.segmask import SegMaskDetector
 from ldvrl_runtime.frames import FrameSpec
-from ldvrl_runtime.io.base import EpisodeEnd
+from ldvrl_runtime.io.base import EpisodeEnd, EpisodeStart, Frame
 from ldvrl_runtime.io.zmq_camera import DEFAULT_CAMERA, CameraPublisher, bound_socket, check_endpoint, require_zmq
 
 #: PX4 SITL's offboard link: PX4 sends to UDP 14540 on localhost, where MAVSDK and offboard programs listen.
@@ -62,6 +67,8 @@ class ServedSim(SimMavlinkSource):
         self._lock = threading.Lock()
         self._reset_requested = False
         self.current: dict[str, Any] = {"episode": None, "env_seed": None, "step": 0}
+        #: Called with the command the vehicle flies at each step (a flight recorder's set-point channel).
+        self.on_flown: Any = None
 
     # -- episode control (any thread) ---------------------------------------------------------------------
     def request_reset(self, seed: int | None = None) -> None:
@@ -95,7 +102,10 @@ class ServedSim(SimMavlinkSource):
         super()._stepped(info)
 
     def _fly(self, flown: Setpoint | None) -> tuple[int | VelocityCommand, str]:
-        return self.vehicle.command_for(flown)
+        command, why = self.vehicle.command_for(flown)
+        if self.on_flown is not None:
+            self.on_flown(command)
+        return command, why
 
     def _next_action(self, step: int, decide_time_s: float) -> int | str | VelocityCommand:
         action = super()._next_action(step, decide_time_s)
@@ -153,11 +163,27 @@ class ControlServer:
         self._sock.close()
 
 
-def serve(served: ServedSim, publisher: CameraPublisher, on_episode: Any = None) -> list[dict[str, Any]]:
-    """Run ``served``'s episodes, publishing every event; the per-episode records (seed, outcome, length)."""
+def serve(served: ServedSim, publisher: CameraPublisher, on_episode: Any = None,
+          recorder: Any = None) -> list[dict[str, Any]]:
+    """Run ``served``'s episodes, publishing every event; the per-episode records (seed, outcome, length).
+
+    ``recorder`` (a :class:`~ldvrl_runtime.io.flight_mcap.FlightRecorder`, or None): every event, the true box at
+    each decide frame and the set-point flown at each step (on the decide frame's time) are recorded too."""
     records: list[dict[str, Any]] = []
+    truth: SegMaskDetector | None = None
+    if recorder is not None:
+        served.on_flown = lambda command: recorder.setpoint(recorder.decide_time_ns(), command, "vehicle")
     for event in served:
         publisher.publish(event)
+        if recorder is not None:
+            recorder.event(event)
+            if isinstance(event, EpisodeStart):
+                truth = None if event.target_id is None else SegMaskDetector(target_id=event.target_id)
+            elif isinstance(event, Frame) and event.decide and truth is not None and event.seg is not None:
+                box = detection_to_box(truth.detect(event.seg))
+                seen = not bool((box < 0).all())
+                recorder.box(recorder.decide_time_ns(), [float(v) for v in box] if seen else None,
+                             "target (true box)" if seen else "target not in view")
         if isinstance(event, EpisodeEnd):
             rec = {"episode": event.episode, "env_seed": event.info.get("env_seed"), "outcome": event.outcome,
                    "success": event.success, "length": event.length}

@@ -62,9 +62,20 @@ class SimEpisodes:
         #: The source-clock time of the env's current state (= the newest frame's timestamp).
         self.now_s = 0.0
         self._handed_s: float | None = None  # perf_counter when the newest decide frame was handed over
+        self._state: dict[str, Any] | None = None  # the env's info of its current state (reset / last step)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "env_seeds": self.env_seeds, "env_config": self.config.to_dict()}
+
+    def poses(self) -> dict[str, Any] | None:
+        """The vehicle's and the target's pose in the world frame (x, y horizontal, z up; yaw counter-clockwise
+        from +x) at the env's current state, which is the newest frame's time: ``{"vehicle": (xyz, yaw_rad),
+        "target": (xyz, None)}`` (the env reports no target heading). What a flight recorder draws in 3D."""
+        info = self._state
+        if info is None:
+            return None
+        return {"vehicle": (tuple(float(v) for v in info["uav_position"]), float(info["uav_yaw"])),
+                "target": (tuple(float(v) for v in info["target_position"]), None)}
 
     # -- hooks ----------------------------------------------------------------------------------------
     def _next_action(self, step: int, decide_time_s: float) -> int | str | VelocityCommand:
@@ -93,6 +104,7 @@ class SimEpisodes:
         try:
             for e, seed in enumerate(self.env_seeds):
                 obs, info = env.reset(seed=seed)
+                self._state = info
                 self.now_s = round(origin + dt, 9)
                 self._episode_started(e, seed, info)
                 yield EpisodeStart(e, env_seed=seed, target_id=env.target_id, frame_period_s=period,
@@ -116,6 +128,7 @@ class SimEpisodes:
                     obs, r, term, trunc, info = env.step_command(action) \
                         if isinstance(action, VelocityCommand) else env.step(action)
                     step += 1
+                    self._state = info
                     self.now_s = round(origin + (step + 1) * dt, 9)
                     self._stepped(info)
                     ret += float(r)

@@ -30,6 +30,7 @@ from ldvrl_runtime.errors import Interrupted, interruptible
 from ldvrl_runtime.fileio import check_outputs, output_lock
 from ldvrl_runtime.io import RecordedSource, make_sink, source_factory, source_names
 from ldvrl_runtime.io.dispatch import open_sensor_source
+from ldvrl_runtime.io.flight_mcap import FlightRecorder, check_record_path, require_mcap
 from ldvrl_runtime.io.mavlink import LinkLost
 from ldvrl_runtime.io.mavlink_wire import MavlinkOptions
 from ldvrl_runtime.paths import shipped_or_given
@@ -65,14 +66,15 @@ def _version(value: bool) -> None:
 def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int], *, detector: str = "seg",
                  detector_input: str | None = None, topics: dict[str, str | None] | None = None,
                  mavlink: str | None = None) -> tuple[Any, str]:
-    """(the Source, where outcomes come from: "closed_loop", "recording" or "none" for live / unlabelled
-    streams). Real sensors (bags, videos, image folders, cameras) go through THE dispatch of
-    ``ldvrl_runtime.io.dispatch.open_sensor_source``; then recordings; then the installed source names."""
+    """(the Source, where outcomes come from: "closed_loop", "recording" (a replay's recorded outcomes), "stream"
+    (the outcomes a camera stream's publisher sends: ``sim serve``), or "none" for live / unlabelled
+    streams; :func:`outcomes_label`). Real sensors (bags, videos, image folders, cameras) go through THE dispatch
+    of ``ldvrl_runtime.io.dispatch.open_sensor_source``; then recordings; then the installed source names."""
     kind = get_detector(detector).frame_kind(DetectorOptions(input_kind=detector_input or policy.spec.input_kind))
     sensor = open_sensor_source(source, policy.spec, policy_kind=policy.spec.input_kind, detector_name=detector,
                                 detector_kind=kind, topics=topics, episodes=episodes)
     if sensor is not None:
-        return sensor, "recording" if getattr(sensor, "has_outcomes", False) else "none"
+        return sensor, outcomes_label(sensor)
     named = ", ".join(f"--{kind}-topic {t}" for kind, t in (topics or {}).items() if t)
     if named:
         raise ValueError(f"{named}: topics belong to ROS 2 bags; {source} is not one")
@@ -87,6 +89,15 @@ def _open_source(source: str, policy: Any, episodes: int | None, seeds: list[int
     # `mavlink`: the sink's link, so a source that plays the vehicle (sim-mavlink) listens on its other end
     return factory(spec=policy.spec, speeds=policy.speeds, episodes=episodes or SIM_EPISODES, seeds=seeds,
                    mavlink=mavlink), "closed_loop"
+
+
+def outcomes_label(sensor: Any) -> str:
+    """Where a sensor source's episode outcomes come from: its own ``outcomes_from`` ("stream" for the ZeroMQ
+    camera), else "recording" when it has outcomes (a bag with episode events), else "none"."""
+    named = getattr(sensor, "outcomes_from", None)
+    if named is not None:
+        return str(named)
+    return "recording" if getattr(sensor, "has_outcomes", False) else "none"
 
 
 def _mavlink_options(sink: str, connection: str, rate_hz: float, wait_s: float, request_mode: str | None,
@@ -153,6 +164,10 @@ def _print_summary(s: dict[str, Any], title: str) -> None:
         v = s["vehicle"]
         t.add_row("vehicle (mavlink)", f"{v.get('autopilot_name')} system {v['system']}, mode {v['mode']} "
                   f"(seen: {', '.join(v['modes_seen'])})")
+    if s.get("recording"):
+        r = s["recording"]
+        t.add_row("recording (MCAP)", f"{r['path']}: {sum(r['messages'].values())} messages on "
+                  f"{len(r['messages'])} channels")
     t.add_row("process RSS now / peak (MB)", f"{s['rss_mb']:.0f} / {s['peak_rss_mb']:.0f}")
     Console().print(t)
 
@@ -211,6 +226,9 @@ def run(
     force: bool = typer.Option(False, "--force", help="Replace an existing --out / --sink-out file."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     out: Path | None = typer.Option(None, help="Also write the result record (every episode) here (new file)."),
+    record: Path | None = typer.Option(None, help="Also record the flight for Foxglove as a new .mcap file: "
+                                       "depth / RGB frames, box, action, Q-values, set-points, poses (extra "
+                                       "[foxglove]; docs/flight.md 'Recording a flight for Foxglove')."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (stderr)."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                  help="Print the runtime's version, its libraries and installed sources."),
@@ -219,9 +237,13 @@ def run(
     seed_list = parse_seeds(seeds)
     threads = check_threads(threads)
     envelope = SpeedEnvelope(max_horizontal_mps, max_vertical_mps, max_yaw_rate_dps)
-    check_outputs([("--out", out, "file"), ("--sink-out", sink_out, "file")], force=force)
+    if record is not None:  # never replaced, --force or not
+        check_record_path(record)
+        require_mcap()
+    check_outputs([("--out", out, "file"), ("--sink-out", sink_out, "file"), ("--record", record, "file")],
+                  force=force)
     with interruptible(), contextlib.ExitStack() as locks:
-        for option, path in (("--out", out), ("--sink-out", sink_out)):
+        for option, path in (("--out", out), ("--sink-out", sink_out), ("--record", record)):
             if path is not None:  # held for the run: a second ldvrl-run writing the same file is refused
                 locks.enter_context(output_lock(path, option))
         if force and sink_out is not None:
@@ -232,13 +254,13 @@ def run(
              mav_opts=_mavlink_options(sink, mavlink, mavlink_rate, mavlink_wait, request_mode, heartbeat_timeout,
                                        frame_timeout, frame_timeout_action, frame_timeout_action_after),
              mavlink=mavlink, lost_hover_after=lost_hover_after, threads=threads, as_json=as_json, out=out,
-             progress=progress)
+             record=record, progress=progress)
 
 
 def _run(*, model: Path, detector: str, detector_input: str | None, detector_seed: int | None, source: str,
          topics: dict[str, str | None], episodes: int | None, seed_list: list[int], sink: str,
          sink_out: Path | None, envelope: SpeedEnvelope, mav_opts: Any, mavlink: str, lost_hover_after: int | None,
-         threads: int, as_json: bool, out: Path | None, progress: bool) -> None:
+         threads: int, as_json: bool, out: Path | None, record: Path | None, progress: bool) -> None:
     """The run of ``ldvrl-run`` once its options are checked and its outputs locked."""
     if lost_hover_after is None and sink == "mavlink":
         lost_hover_after = 1  # the env's lost_after_steps: a vehicle does not fly on without its target
@@ -276,25 +298,32 @@ def _run(*, model: Path, detector: str, detector_input: str | None, detector_see
 
     snk = make_sink(sink, out=sink_out, stream=sys.stderr if as_json else None, mavlink=mav_opts,
                     speeds=policy.speeds, envelope=envelope)
+    recorder = None if record is None else FlightRecorder(record, poses=getattr(src, "poses", None), info={
+        "command": "ldvrl-run", "model": model.name, "source": source, "detector": detector, "sink": sink})
     try:
-        with bar_ctx, snk:  # SIGINT / SIGTERM unwind through here: the sink's close writes its final Hover
-            records = serve(src, tracker, snk, detector_for=make_detector, on_episode=on_episode)
+        # SIGINT / SIGTERM unwind through here: the sink's close writes its final Hover, the recorder keeps the file
+        with bar_ctx, snk, (recorder if recorder is not None else contextlib.nullcontext()):
+            records = serve(src, tracker, snk, detector_for=make_detector, on_episode=on_episode, recorder=recorder)
     except LinkLost as exc:
         partial(link_lost=str(exc))
         raise
     except Interrupted as exc:
         partial(interrupted=True, reason=exc.reason)
         raise exc.with_message(f"{len(finished)} finished episode(s) " + (
-            f"written to {out} (interrupted: true)" if out is not None else "not written (no --out)")) from None
+            f"written to {out} (interrupted: true)" if out is not None else "not written (no --out)") + (
+            f"; the flight so far recorded in {record}" if record is not None else "")) from None
     summary = summarize(records, tracker.report(), outcomes_from=outcomes_from)
     if sink == "mavlink":
         summary["vehicle"] = snk.describe()["vehicle"]
+    if recorder is not None:
+        summary["recording"] = recorder.describe()
     # the whole process: ORT, the detector, the source (the simulator's PyBullet too, when it is the source)
     summary["rss_mb"] = round(rss_bytes() / 2**20, 1)
     summary["peak_rss_mb"] = round(max(peak_rss_bytes(), rss_bytes()) / 2**20, 1)
     config = {"model": str(model), "detector": detector, "source": source, "episodes": episodes, "seeds": seed_list,
               "sink": sink, "mavlink": mav_opts.describe() if mav_opts else None, "envelope": envelope.describe(),
-              "lost_hover_after": lost_hover_after, "threads": threads,
+              "record": str(record) if record is not None else None, "lost_hover_after": lost_hover_after,
+              "threads": threads,
               "detector_input": detector_input, "detector_seed": detector_seed,
               "detector_model": detector_model}
     results = {**summary, "policy": policy.describe(), "source": src.describe(), "sink": snk.describe(),

@@ -49,6 +49,7 @@ EXTRA_OF_MODULE = {
     "torch": "train", "onnx": "train", "tensorboard": "train", "tqdm": "train", "pycocotools": "train",
     "pybullet": "sim", "pybullet_data": "sim", "gymnasium": "sim", "PIL": "sim", "matplotlib": "sim",
     "rosbags": "ros", "pymavlink": "mavlink", "serial": "mavlink", "zmq": "zmq", "ray": "ray", "mavsdk": "mavsdk",
+    "mcap": "foxglove",
     "ultralytics": "ultralytics", "torchvision": "ultralytics", "hypothesis": "dev", "pytest": "dev",
 }
 

@@ -298,7 +298,7 @@ class Tracker:
 
 
 def serve(source: Any, tracker: Tracker, sink: Any, *, detector_for: Any = None,
-          on_episode: Any = None) -> list[dict[str, Any]]:
+          on_episode: Any = None, recorder: Any = None) -> list[dict[str, Any]]:
     """Run ``source`` through ``tracker`` into ``sink``: the loop of ``ldvrl-run``.
 
     Every ``decide`` frame's command goes to ``sink`` and, for a closed-loop source, back to the
@@ -312,6 +312,9 @@ def serve(source: Any, tracker: Tracker, sink: Any, *, detector_for: Any = None,
         detector_for: ``EpisodeStart -> Detector | None``: a detector for the episode (the ``seg``
             detector needs the episode's target id); None keeps the tracker's.
         on_episode: called with each finished episode's record (progress bars).
+        recorder: a flight recorder (:class:`~ldvrl_runtime.io.flight_mcap.FlightRecorder`): ``event(ev)`` for
+            every event before the tracker sees it, ``decision(d, sent)`` after each decision with the
+            command the sink sent (clamped into its envelope); None records nothing.
 
     Returns:
         One record per finished episode: episode, env_seed, outcome, success, length (the source's
@@ -321,6 +324,8 @@ def serve(source: Any, tracker: Tracker, sink: Any, *, detector_for: Any = None,
     records: list[dict[str, Any]] = []
     cur: dict[str, Any] | None = None
     for ev in source:
+        if recorder is not None:
+            recorder.event(ev)
         if isinstance(ev, EpisodeStart):
             det = detector_for(ev) if detector_for is not None else None
             tracker.reset(detector=det, frame_period_s=ev.frame_period_s)
@@ -334,6 +339,8 @@ def serve(source: Any, tracker: Tracker, sink: Any, *, detector_for: Any = None,
             if d is None:
                 continue
             sink.send(d.command, d.timestamp_s, d.action if d.reason == "policy" else None)
+            if recorder is not None:
+                recorder.decision(d, sink.last)
             if actuate is not None:
                 actuate(d.command)
             cur["decisions"] += 1

@@ -108,3 +108,58 @@ def test_bad_options_are_one_line_and_exit_2(args, message):
     assert result.exit_code == 2, result.output
     lines = [ln for ln in result.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], result.output
+
+
+def test_serve_records_the_frames_the_true_box_the_set_points_flown_and_the_poses(tmp_path):
+    """`sim serve --record`: every published frame, and per step the set-point the vehicle flew (here a command off
+    the table, so it is the vehicle's and not an action's), on the step's decide frame; no tracker, no decisions."""
+    pytest.importorskip("mcap", reason="flight recordings are the [foxglove] extra")
+    import json
+
+    from mcap.reader import make_reader
+
+    from ldvrl_runtime.io.flight_mcap import FlightRecorder
+
+    served = ServedSim([1, 3], FrameSpec(), ActionSpeeds(), {**LONG, "max_steps": 2, "success_steps": 2},
+                       mavlink="udpin:127.0.0.1:0", vehicle=VehicleConfig(start_in_offboard=True), offboard_wait_s=0.0,
+                       log=None)
+    slow_up = VelocityCommand(0.0, 0.0, 0.4, 0.0)
+    served.vehicle.command_for = lambda sp: (slow_up, "offboard")
+    pub = CameraPublisher(f"tcp://127.0.0.1:{free_tcp_port()}")
+    out = tmp_path / "served.mcap"
+    try:
+        with FlightRecorder(out, poses=served.poses) as rec:
+            records = serve(served, pub, recorder=rec)
+    finally:
+        pub.close()
+        served.close()
+    assert [(r["env_seed"], r["length"]) for r in records] == [(1, 2), (3, 2)]
+    with open(out, "rb") as fh:
+        msgs = [(c.topic, s.name, m.log_time, json.loads(m.data)) for s, c, m in make_reader(fh).iter_messages()]
+    counts: dict[str, int] = {}
+    for topic, _, _, _ in msgs:
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts == {"/episode": 4, "/camera/depth": 20, "/camera/rgb": 20, "/camera/annotations": 4,
+                      "/vehicle/setpoint": 4, "/vehicle/pose": 4, "/target/pose": 4, "/scene": 4}
+    assert pub.counts["frames"] == 20  # what was published is what was recorded
+    depth = [t for topic, _, t, _ in msgs if topic == "/camera/depth"]
+    setpoints = [(t, m) for topic, _, t, m in msgs if topic == "/vehicle/setpoint"]
+    assert [t for t, _ in setpoints] == depth[4::5]  # each on its step's decide frame
+    assert all((m["up_mps"], m["forward_mps"], m["source"]) == (pytest.approx(0.4), 0.0, "vehicle")
+               for _, m in setpoints)
+    boxes = [m for topic, _, _, m in msgs if topic == "/camera/annotations"]
+    assert boxes[0]["points"] and boxes[0]["texts"][0]["text"] == "target (true box)"  # in view at the start
+    # the served clock runs on over episodes (vehicle time since boot): frames 0.1 s apart within each
+    assert all(b > a for a, b in zip(depth, depth[1:], strict=False))
+    assert all(b - a == pytest.approx(100_000_000, abs=1_000) for a, b in zip(depth[:10], depth[1:10], strict=False))
+
+
+def test_serve_refuses_an_existing_recording_in_one_line(tmp_path):
+    kept = tmp_path / "f.mcap"
+    kept.write_bytes(b"x")
+    result = CliRunner().invoke(app, ["sim", "serve", "--record", str(kept)])
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0] == f"error: --record {kept} exists; a recording is never overwritten: " \
+                                           "name a new file", result.output
+    assert kept.read_bytes() == b"x"

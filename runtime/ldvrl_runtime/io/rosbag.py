@@ -140,7 +140,11 @@ class BagSource:
             r = highlevel.AnyReader([self.path], default_typestore=self._typestore)
             r.open()
         except Exception as exc:  # rosbags raises its own errors, sqlite3's and mcap's: all mean "not a bag"
-            raise ValueError(f"{self.path} is not a readable ROS 2 bag ({type(exc).__name__}: {exc})") from None
+            hint = ""
+            if "Profile is not ros2" in str(exc):  # an MCAP of another profile, such as a Foxglove flight recording
+                hint = ("; a flight recording (ldvrl-run --record) is for viewers such as Foxglove, not a replay "
+                        "source: replay a bag of `ldvrl-bench dataset bag`")
+            raise ValueError(f"{self.path} is not a readable ROS 2 bag ({type(exc).__name__}: {exc}){hint}") from None
         try:
             yield r
         except ValueError:

@@ -217,6 +217,8 @@ class ZmqCameraSource:
     name = "zmq"
     channels = ("depth", "rgb", "segmentation")
     has_outcomes = True
+    #: The outcomes are the publisher's (``sim serve``'s world), sent over the stream: not a recording's.
+    outcomes_from = "stream"
 
     def __init__(self, endpoint: str, spec: FrameSpec, *, idle_timeout_s: float = 10.0,
                  episodes: int | None = None, log: Any = sys.stderr) -> None:

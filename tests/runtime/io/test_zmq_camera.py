@@ -141,3 +141,50 @@ def test_frames_of_another_size_are_refused_naming_both():
 def test_a_silent_publisher_ends_the_stream_after_the_idle_timeout():
     src = ZmqCameraSource(f"tcp://127.0.0.1:{free_tcp_port()}", FrameSpec(), idle_timeout_s=0.2, log=None)
     assert list(src) == [] and src.ended_by == "idle_timeout"
+
+
+def test_ldvrl_run_labels_the_outcomes_of_a_stream_as_the_stream_s_not_a_recording_s(tmp_path):
+    """`ldvrl-run --source zmq:...`: the success rate comes from the publisher's episode ends (sim serve's world),
+    so the summary says `stream` (it said `recording`, which is a replay's)."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/runtime: the hand-made policy
+    from policy_models import write_policy
+
+    from ldvrl_runtime.cli import app
+
+    model = write_policy(tmp_path / "p.onnx")
+    endpoint = f"tcp://127.0.0.1:{free_tcp_port()}"
+    pub = CameraPublisher(endpoint)
+    stop = threading.Event()
+
+    def publish() -> None:  # whole episodes over and over: the subscriber's first complete one is flown
+        deadline = time.monotonic() + 20.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            pub.publish(EpisodeStart(0, env_seed=7, target_id=4))
+            for k in range(5):
+                pub.publish(frame(0.1 * (k + 1), decide=k == 4))
+            pub.publish(EpisodeEnd(0, outcome="success", success=True, length=1))
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        runner = CliRunner()
+        res = runner.invoke(app, ["--model", str(model), "--source", f"zmq:{endpoint}", "--episodes", "1", "--json",
+                                  "--no-progress"])
+        table = runner.invoke(app, ["--model", str(model), "--source", f"zmq:{endpoint}", "--episodes", "1",
+                                    "--no-progress"])
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        pub.close()
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert (out["outcomes_from"], out["outcomes"], out["success_rate"]) == ("stream", {"success": 1}, 1.0)
+    assert table.exit_code == 0, table.output
+    assert "success rate (stream)" in table.stdout and "recording" not in table.stdout
