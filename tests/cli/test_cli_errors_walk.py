@@ -67,6 +67,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench dataset detect": (["--input", "thermal", "--out", "out/ds"], "thermal"),
     "ldvrl-bench dataset episodes": (["--model", f"{MISSING}.pt", "--out", "out/rec.npz"], f"{MISSING}.pt"),
     "ldvrl-bench dataset info": ([f"{MISSING}.npz"], f"{MISSING}.npz"),
+    "ldvrl-bench dataset mcap-info": ([f"{MISSING}.mcap"], f"{MISSING}.mcap"),
     "ldvrl-bench dataset record": (["--policy", "psychic", "--out", "out/s.npz"], "psychic"),
     "ldvrl-bench detector darknet": (["--onnx", f"{MISSING}.onnx"], f"{MISSING}.onnx"),
     "ldvrl-bench bench detect": (["--method", "yolov9"], "yolov9"),
@@ -84,6 +85,7 @@ BAD_VALUES: dict[str, Case] = {
     "ldvrl-bench agent average": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/avg.pt"], f"{MISSING}.pt"),
     "ldvrl-bench agent ensemble": ([f"{MISSING}.pt", f"{MISSING}2.pt", "--out", "out/ens.pt"], f"{MISSING}.pt"),
     "ldvrl-bench agent member": ([f"{MISSING}.pt", "--index", "0", "--out", "out/m.pt"], f"{MISSING}.pt"),
+    "ldvrl-bench agent distill": (["--teacher", f"{MISSING}.pt", "--out", "out/d"], f"{MISSING}.pt"),
     "ldvrl-bench weights cfgs": (["--out", EXISTING], EXISTING),  # a file where a folder is asked for
     "ldvrl-bench weights ensure": (["--arch", "yolov9"], "yolov9"),
     "ldvrl-bench weights export-onnx": (["--cfg", f"{MISSING}.cfg", "--weights", f"{MISSING}.weights",
