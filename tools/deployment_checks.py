@@ -81,7 +81,7 @@ def compare_episodes(run_eps: list[dict[str, Any]], eval_eps: list[dict[str, Any
     seeds = [int(e["env_seed"]) for e in run_eps]
     if sorted(seeds) != sorted(by_seed) or len(set(seeds)) != len(seeds):
         raise ValueError(f"the two flew other episodes: env seeds {sorted(seeds)} vs {sorted(by_seed)}")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in run_eps:
         e = by_seed[int(r["env_seed"])]
         rows.append({"env_seed": int(r["env_seed"]), "outcome": [r["outcome"], e["outcome"]],

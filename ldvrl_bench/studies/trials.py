@@ -126,12 +126,11 @@ def run_trial(task: Task) -> dict[str, Any]:
         model: str | None = str(run_dir / "model.pt")
     elif task["kind"] == "distill":
         run_dir = Path(task["run_dir"])
-        cfg = distill_config(task["options"]["distill_set"], seed=task["options"]["seed"],
-                             threads=int(task.get("threads", 1)))
-        res = distill(cfg, run_dir, resume=(run_dir / "distill.json").is_file(), progress=False)
-        last = res["rounds"][-1]
-        training = {"rounds": len(res["rounds"]), "states": res["states"], "agreement_last_round": last["agreement"],
-                    "wall_s": res["time_s"]["wall_s"]}
+        recipe = distill_config(task["options"]["distill_set"], seed=task["options"]["seed"],
+                                threads=int(task.get("threads", 1)))
+        made = distill(recipe, run_dir, resume=(run_dir / "distill.json").is_file(), progress=False)
+        training = {"rounds": len(made["rounds"]), "states": made["states"],
+                    "agreement_last_round": made["rounds"][-1]["agreement"], "wall_s": made["time_s"]["wall_s"]}
         model = str(run_dir / "model.pt")
     elif task["kind"] == "model":
         model = task["model"]

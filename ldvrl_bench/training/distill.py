@@ -171,10 +171,13 @@ class _Teacher:
 
 def _student_from(teacher_q: nn.Module, cfg: DistillConfig, spec: FrameSpec) -> QNetwork:
     """The student network: the members' architecture, warm-started from a member or freshly seeded."""
-    first = teacher_q.members[0] if isinstance(teacher_q, QEnsemble) else teacher_q
+    members: list[QNetwork] = [m for m in teacher_q.members if isinstance(m, QNetwork)] \
+        if isinstance(teacher_q, QEnsemble) else [teacher_q] if isinstance(teacher_q, QNetwork) else []
+    if not members:
+        raise ValueError(f"distill teacher holds a {type(teacher_q).__name__}: give a DQN's Q-network or Q-ensemble")
+    first = members[0]
     student = QNetwork(spec, first.config, first.n_actions, dueling=first.dueling)
     if cfg.init == "member":
-        members = list(teacher_q.members) if isinstance(teacher_q, QEnsemble) else [teacher_q]
         student.load_state_dict(members[cfg.seed % len(members)].state_dict())
     return student
 
@@ -282,7 +285,7 @@ def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with atomic_open(path, "wb") as fh:
-        np.savez(fh, **arrays)
+        np.savez(fh, **arrays)  # type: ignore[arg-type]  # numpy's stub types the keywords as savez's own
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -320,10 +323,11 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
     seed_everything(cfg.seed)
     spec, rc = agent.spec, RunConfig.from_dict(rec["run_config"])
     channels_last = bool(rec["agent_config"].get("channels_last", False))
-    teacher = _Teacher(agent.q, channels_last)
-    student = _student_from(agent.q, cfg, spec)
+    teacher_q: nn.Module = agent.q  # type: ignore[attr-defined]  # a DQN agent (checked above)
+    teacher = _Teacher(teacher_q, channels_last)
+    student = _student_from(teacher_q, cfg, spec)
     if channels_last:
-        student = student.to(memory_format=torch.channels_last)
+        student = student.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     optimiser = torch.optim.Adam(student.parameters(), lr=cfg.learning_rate)
     base_env = rec.get("env_config") or rc.env_kwargs
     envs: dict[str | None, Any] = {None: wrap(make_env(rc.env, base_env, rc.input_kind), rc.wrappers)}
@@ -378,12 +382,10 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
                                          "action scores (logits), not Q-values"})
     save_torch_file(model, out / "model.pt")
     load_model(out / "model.pt")  # the written file rebuilds
-    summary = {"model": str(out / "model.pt"), "sha256": sha256_file(out / "model.pt"), "rounds": rows,
-               "states": int(sum(r["states"] for r in rows)),
-               "time_s": {"collect_s": float(sum(r["collect_s"] for r in rows)),
-                          "train_s": float(sum(r["train_s"] for r in rows))}}
-    summary["time_s"]["wall_s"] = summary["time_s"]["collect_s"] + summary["time_s"]["train_s"]
-    return summary
+    collect_s, train_s = float(sum(r["collect_s"] for r in rows)), float(sum(r["train_s"] for r in rows))
+    return {"model": str(out / "model.pt"), "sha256": sha256_file(out / "model.pt"), "rounds": rows,
+            "states": int(sum(r["states"] for r in rows)),
+            "time_s": {"collect_s": collect_s, "train_s": train_s, "wall_s": collect_s + train_s}}
 
 
 __all__ = ["DistillConfig", "distill", "distill_config", "mirror_batch", "resolve_teacher"]
