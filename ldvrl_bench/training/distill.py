@@ -17,7 +17,8 @@ The recipe, read top to bottom in :func:`distill`:
    ``teacher_mix ** k``, else the student; the teacher labels every state either way. So the data comes to
    cover the states the *student's* mistakes lead to, which behaviour cloning alone never sees.
 3. After each round the student is trained for ``epochs`` passes over everything gathered so far: cross-entropy
-   on the teacher's action, each sample flipped left-right with probability 1/2 (``mirror_augment``: frames
+   on the teacher's action (a Hover label weighing ``hover_weight``), each sample flipped left-right with
+   probability 1/2 (``mirror_augment``: frames
    flipped, box mirrored, action through :data:`ldvrl_runtime.actions.MIRRORED_ACTION`). The teacher votes on
    both mirror images, so its policy is exactly symmetric and the flipped label is its label: the mirror twins
    of the ensemble become data instead of inference.
@@ -55,7 +56,7 @@ from ldvrl_bench.runs.config import RunConfig, apply_env_overrides, parse_assign
 from ldvrl_bench.runs.model_files import load_model, load_torch_file, save_torch_file
 from ldvrl_bench.sim.envs import make_env
 from ldvrl_bench.sim.wrappers import wrap
-from ldvrl_runtime.actions import MIRRORED_ACTION
+from ldvrl_runtime.actions import MIRRORED_ACTION, Action
 from ldvrl_runtime.configs import check_value
 from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.fileio import atomic_open, write_json_atomic
@@ -96,6 +97,12 @@ class DistillConfig:
     """Adam's step size (a warm start needs a small one; the members were trained at 2.5e-4)"""
     mirror_augment: bool = True
     """flip each sample left-right with probability 1/2 (exact: the teacher is mirror-symmetric)"""
+    hover_weight: float = 1.0
+    """the weight of a Hover label in the cross-entropy (the others weigh 1). The cautious teacher hovers wherever
+    any of its voters ranks Hover first, a rule one network reproduces least well: unweighted, a student
+    under-hovers (it recalls about half the teacher's Hovers on held-out states), and under-hovering behind a slow
+    target closes in and loses it. A weight above 1 moves the student's boundary toward Hover, the cautious
+    preference built into the training targets instead of a vote"""
     extra_conditions: tuple[str, ...] = ()
     """suite conditions (``ldvrl_bench.evaluation.suite.CONDITIONS``) whose env changes and wrappers are put on
     top of the teacher's training world for ``extra_fraction`` of the episodes, each condition equally often
@@ -121,6 +128,8 @@ class DistillConfig:
             raise bad("extra_fraction", "must be in [0, 1]")
         if not self.learning_rate > 0:
             raise bad("learning_rate", "must be > 0")
+        if not self.hover_weight > 0:
+            raise bad("hover_weight", "must be > 0")
         unknown = [c for c in self.extra_conditions if c not in CONDITIONS]
         if unknown:
             raise bad("extra_conditions", f"{unknown} are not suite conditions: choose from {list(CONDITIONS)}")
@@ -247,6 +256,14 @@ def mirror_batch(frames: torch.Tensor, boxes: torch.Tensor, actions: torch.Tenso
             torch.where(flip, mirror[actions], actions))
 
 
+def label_loss(cfg: DistillConfig, n_actions: int) -> nn.CrossEntropyLoss:
+    """THE student's loss: cross-entropy on the teacher's action, a Hover label weighing ``cfg.hover_weight``
+    (a batch's loss is its weighted mean, ``sum(w_i * l_i) / sum(w_i)``)."""
+    weights = torch.ones(n_actions)
+    weights[int(Action.HOVER)] = cfg.hover_weight
+    return nn.CrossEntropyLoss(weight=weights)
+
+
 def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], spec: FrameSpec,
                  student: QNetwork, optimiser: torch.optim.Optimizer, channels_last: bool) -> dict[str, Any]:
     """``epochs`` passes over every round's data so far; the mean loss and accuracy of the last pass."""
@@ -255,7 +272,7 @@ def _train_round(cfg: DistillConfig, k: int, data: list[dict[str, np.ndarray]], 
     labels = np.concatenate([d["labels"] for d in data])
     rng = np.random.default_rng([cfg.seed, k, 2])
     torch.manual_seed(int(rng.integers(2**31)))
-    loss_fn = nn.CrossEntropyLoss()
+    loss_fn = label_loss(cfg, student.n_actions)
     student.train()
     last_loss, last_acc = [], []
     for epoch in range(cfg.epochs):
@@ -388,4 +405,4 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
             "time_s": {"collect_s": collect_s, "train_s": train_s, "wall_s": collect_s + train_s}}
 
 
-__all__ = ["DistillConfig", "distill", "distill_config", "mirror_batch", "resolve_teacher"]
+__all__ = ["DistillConfig", "distill", "distill_config", "label_loss", "mirror_batch", "resolve_teacher"]

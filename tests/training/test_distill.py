@@ -16,7 +16,14 @@ from typer.testing import CliRunner
 from ldvrl_bench.agents.networks import QNetwork, mirror_boxes
 from ldvrl_bench.cli import app
 from ldvrl_bench.runs.model_files import load_model
-from ldvrl_bench.training.distill import DistillConfig, _episode_settings, distill, distill_config, mirror_batch
+from ldvrl_bench.training.distill import (
+    DistillConfig,
+    _episode_settings,
+    distill,
+    distill_config,
+    label_loss,
+    mirror_batch,
+)
 from ldvrl_runtime.actions import Action
 from ldvrl_runtime.detectors.model_files import sha256_file
 from ldvrl_runtime.frames import codes_to_input, normalize_bbox
@@ -90,6 +97,22 @@ def test_mirror_batch_flips_only_the_chosen_samples_and_keeps_a_symmetric_teache
     assert mirrored.tolist() == [int(Action.MOVE_LEFT), int(Action.TURN_RIGHT), int(Action.HOVER)]
     with torch.no_grad():  # the teacher votes on both mirror images: its action on a flipped state is y2
         assert agent.q(f2, b2).argmax(dim=1).tolist() == y2.tolist()
+
+
+@pytest.mark.parametrize("w", [1.0, 3.0])
+def test_the_loss_weighs_a_hover_label_by_hover_weight(w):
+    """One Hover-labelled sample the student gets nearly right, one MoveForward sample at uniform scores: the
+    batch loss is (w * l_hover + l_forward) / (w + 1), worked out here from the two cross-entropies."""
+    logits = torch.zeros(2, 8)
+    logits[0, int(Action.HOVER)] = 4.0
+    labels = torch.tensor([int(Action.HOVER), int(Action.MOVE_FORWARD)])
+    l_hover = -np.log(np.exp(4.0) / (np.exp(4.0) + 7.0))
+    l_forward = np.log(8.0)
+    expected = (w * l_hover + l_forward) / (w + 1.0)
+    loss = label_loss(DistillConfig(hover_weight=w), 8)(logits, labels)
+    assert float(loss) == pytest.approx(expected, rel=1e-6)
+    with pytest.raises(ValueError, match="hover_weight=0.0"):
+        DistillConfig(hover_weight=0.0)
 
 
 def test_a_killed_run_resumes_after_its_last_round_to_the_same_weights(tmp_path, teacher):
