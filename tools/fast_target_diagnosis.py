@@ -1,14 +1,15 @@
 """Why a policy loses a fast target: actions and UAV-target distance, step by step, beside the servo.
 
-    python tools/fast_target_diagnosis.py MODEL.pt [SPEED_MPS] [EPISODES]
+    python tools/fast_target_diagnosis.py MODEL.pt[,MODEL2.pt...] [SPEED_MPS] [EPISODES] [--out FILE.json] [--split S]
 
-Flies MODEL (a run's model.pt or a snapshot) and the servo in the suite's reference world with the target at
+Flies each MODEL (a run's model.pt or a snapshot) and the servo in the suite's reference world with the target at
 SPEED_MPS (default 2.5) on the first EPISODES (default 30) validation-seed episodes, and prints per policy: the
 outcomes (and what each collision struck: target, obstacle, ground, or nothing left in contact), the share of each
 action, and the mean UAV-target distance 10 steps in, at the end and at its closest (docs/generalisation.md, phases
 3-5). For a mirror-symmetric model it also prints which action each half of its mean Q (the network on the state,
 and on the mirrored state with the actions mirrored back) would choose alone, and how often the two disagree.
-Validation seeds only: diagnosing on the test seeds would tune on them.
+Validation seeds only (``--split``: one of the validation sets, default "validation"): diagnosing on the test seeds
+would tune on them. ``--out`` also writes the figures as a result record (machine and versions in its envelope).
 """
 
 from __future__ import annotations
@@ -21,9 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from ldvrl_bench.evaluation.evaluate import baseline_source, model_source
-from ldvrl_bench.evaluation.suite import REFERENCE_ENV, suite_env_seeds
+from ldvrl_bench.evaluation.suite import REFERENCE_ENV, VALIDATION_SPLITS, suite_env_seeds
 from ldvrl_bench.runs.config import apply_env_overrides
-from ldvrl_runtime.actions import ACTION_NAMES
+from ldvrl_runtime.actions import ACTION_NAMES, ActionSpeeds
+from ldvrl_runtime.detectors.model_files import sha256_file
+from ldvrl_runtime.fileio import write_json_atomic
+from ldvrl_runtime.provenance import result_record
 
 
 class MirrorSplit:
@@ -105,21 +109,45 @@ def _struck_body(world) -> str:
     return "obstacle" if ids else "nothing (the target, moved on, or below the ground)"
 
 
+def _option(argv: list[str], name: str) -> str | None:
+    if name not in argv:
+        return None
+    k = argv.index(name)
+    value = argv[k + 1]
+    del argv[k:k + 2]
+    return value
+
+
 def main(argv: list[str]) -> None:
-    model = Path(argv[0])
+    argv = list(argv)
+    out_file = _option(argv, "--out")
+    split_name = _option(argv, "--split") or "validation"
+    if split_name not in VALIDATION_SPLITS:
+        raise SystemExit(f"error: --split {split_name!r} is not a validation split: choose one of "
+                         f"{list(VALIDATION_SPLITS)}")
+    models = [Path(m) for m in argv[0].split(",")]
     speed = float(argv[1]) if len(argv) > 1 else 2.5
     episodes = int(argv[2]) if len(argv) > 2 else 30
     overrides = {**REFERENCE_ENV, "target_speed_mps": speed}
-    seeds = suite_env_seeds("validation", episodes)
-    env, policy = model_source(model, overrides)
-    network = getattr(getattr(policy, "policy", None), "network", None)  # a torch model's Q-network
-    split = MirrorSplit(policy) if getattr(network, "mirror_symmetric", False) else None
-    out = {str(model): diagnose(env, split or policy, seeds)}
-    if split is not None:
-        out[str(model)]["mirror_split"] = split.summary()
+    seeds = suite_env_seeds(split_name, episodes)
+    out = {}
+    for model in models:
+        env, policy = model_source(model, overrides)
+        network = getattr(getattr(policy, "policy", None), "network", None)  # a torch model's Q-network
+        split = MirrorSplit(policy) if getattr(network, "mirror_symmetric", False) else None
+        out[model.name] = diagnose(env, split or policy, seeds)
+        if split is not None:
+            out[model.name]["mirror_split"] = split.summary()
+        out[model.name]["sha256"] = sha256_file(model)
     env, policy = baseline_source("servo", "uav", apply_env_overrides("uav", {}, overrides), "depth", 0)
     out["servo"] = diagnose(env, policy, seeds)
     print(json.dumps(out, indent=1))
+    if out_file is not None:
+        config = {"models": [m.name for m in models], "target_speed_mps": speed, "episodes": episodes,
+                  "split": split_name, "uav_top_speed_mps": ActionSpeeds().horizontal_mps,
+                  "command": "python tools/fast_target_diagnosis.py " + " ".join(
+                      [",".join(m.name for m in models), str(speed), str(episodes), "--split", split_name])}
+        write_json_atomic(Path(out_file), result_record("fast-target-diagnosis", out, config=config))
 
 
 if __name__ == "__main__":

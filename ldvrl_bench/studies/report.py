@@ -81,6 +81,16 @@ def build(spec: StudySpec, store: Store, spec_path: str) -> dict[str, Any]:
                          f"{s['failure']['attempts']} |")
         else:
             lines.append(f"| {s['name']} | pending | | | | | | |")
+    distilled = [s for s in trial_states(spec, store) if s["state"] == "done"
+                 and "rounds" in (s["record"].get("training") or {})]
+    if distilled:  # a distillation trial's training summary is its rounds, not RL episodes
+        lines += ["", "Distillation trials (`ldvrl-bench agent distill`): rounds, the teacher-labelled states, the "
+                  "student's agreement with the teacher on the last round's states, wall time.", "",
+                  "| trial | rounds | labelled states | agreement (last round) | wall s |", "|---" * 5 + "|"]
+        for s in distilled:
+            t = s["record"]["training"]
+            lines.append(f"| {s['name']} | {t['rounds']} | {t['states']:,} | {_fmt(t.get('agreement_last_round'), 3)} "
+                         f"| {_fmt(t.get('wall_s'), 0)} |")
     cands = candidates(spec, store)
     rows = []
     for c in cands:
@@ -231,7 +241,8 @@ def write_report(spec: StudySpec, store: Store, spec_path: str) -> list[Path]:
         trial_rows.append({"trial": st["name"], "state": st["state"], "attempts": rec.get("attempts"),
                            "training_episodes": t.get("episodes"), "env_steps": t.get("global_step"),
                            "training_wall_s": t.get("wall_s"), "training_mean_length": t.get("mean_length_last_50"),
-                           "validation_success": v.get("success_rate"), "validation_mean_length": v.get("mean_length")})
+                           "validation_success": v.get("success_rate"), "validation_mean_length": v.get("mean_length"),
+                           "distill_states": t.get("states"), "distill_agreement": t.get("agreement_last_round")})
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(trial_rows[0]))
     w.writeheader()

@@ -8,6 +8,7 @@ from toy_teacher import toy_teacher
 
 from ldvrl_bench.studies.executor import SerialExecutor
 from ldvrl_bench.studies.ledger import Ledger
+from ldvrl_bench.studies.report import write_report
 from ldvrl_bench.studies.spec import parse_spec
 from ldvrl_bench.studies.store import Store
 from ldvrl_bench.studies.study import candidates, run_study
@@ -93,3 +94,8 @@ def test_a_distill_study_chooses_among_students_and_flies_the_reference_beside_o
     assert [e["candidate"] for e in reads] == [test["candidate"]]  # the reference spends no look
     rec = store.record(f"{test['candidate']}-s{0 if test['candidate'] == 'plain' else 1}")
     assert rec["training"]["rounds"] == (2 if test["candidate"] == "plain" else 1)
+    write_report(spec, store, str(tmp_path / "s" / "spec.toml"))
+    report = (tmp_path / "s" / "report.md").read_text()
+    plain = store.record("plain-s0")["training"]
+    assert f"| plain-s0 | 2 | {plain['states']:,} | {plain['agreement_last_round']:.3f} |" in report
+    assert "| slow-s1 | 1 |" in report  # rounds=0: round 0 alone
