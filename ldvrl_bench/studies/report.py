@@ -28,6 +28,7 @@ from ldvrl_bench.studies.spec import StudySpec  # noqa: E402
 from ldvrl_bench.studies.store import Store  # noqa: E402
 from ldvrl_bench.studies.study import candidates, spread_over_seeds, status, trial_states  # noqa: E402
 from ldvrl_runtime.fileio import atomic_open, write_text_atomic  # noqa: E402
+from ldvrl_runtime.paths import CACHE_VARIABLE, checkout_root, portable_path  # noqa: E402
 from ldvrl_runtime.provenance import read_json_key  # noqa: E402
 
 METRIC_LABELS = {"success_rate": "success", "mean_length": "mean length (steps)", "mean_return": "mean return"}
@@ -37,13 +38,27 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
+def _shown_path(path: str | Path) -> str:
+    """A path as the report prints it in a command: inside the cache as ``"$LDVRL_CACHE_DIR/..."`` (double-quoted,
+    so a shell expands it), inside the checkout relative to it, elsewhere as given: a committed report names no
+    folder of the machine that wrote it when the study lives in the cache or the checkout."""
+    portable = portable_path(path)
+    if portable == CACHE_VARIABLE or portable.startswith(CACHE_VARIABLE + "/"):
+        return f'"{portable}"' if shlex.quote(portable[len(CACHE_VARIABLE):]) == portable[len(CACHE_VARIABLE):] \
+            else shlex.quote(str(path))
+    root = checkout_root()
+    if root is not None and not portable.startswith("/") and Path(path).resolve().is_relative_to(root.resolve()):
+        return shlex.quote(portable)
+    return shlex.quote(str(path))
+
+
 def _rerun(spec_path: str, out: Path, budget: str | None, only: str | None = None) -> str:
-    argv = ["ldvrl-bench", "study", "run", spec_path, "--out", str(out)]
+    argv = ["ldvrl-bench", "study", "run", _shown_path(spec_path), "--out", _shown_path(out)]
     if budget:
-        argv += ["--budget", budget]
+        argv += ["--budget", shlex.quote(budget)]
     if only:
-        argv += ["--only", only]
-    return shlex.join(argv)
+        argv += ["--only", shlex.quote(only)]
+    return " ".join(argv)
 
 
 def build(spec: StudySpec, store: Store, spec_path: str) -> dict[str, Any]:
