@@ -1,8 +1,9 @@
-"""Two deployment checks whose outputs the README states, each into one result record (machine and versions in its
+"""Three deployment checks whose outputs the docs state, each into one result record (machine and versions in its
 envelope, every command as run, the load average around each run):
 
     python tools/deployment_checks.py parity --out docs/results/deployment/parity.json
     python tools/deployment_checks.py cost --single SINGLE.onnx --out docs/results/deployment/ensemble-cost.json
+    python tools/deployment_checks.py int8 --out docs/results/deployment/int8-closed-loop.json
 
 ``parity``: ``ldvrl-run`` flies the shipped ONNX export (``weights/dqn.onnx``) in the embedded sim and ``evaluate``
 flies the torch model (``weights/dqn-depth-stack.pt``) on the same 20 episodes of the default world (evaluation
@@ -138,16 +139,48 @@ def cost(single: Path, ensemble: Path, out: Path, rounds: int, episodes: int) ->
                 row.update(infer_p50_ms=res["stages"]["infer"]["p50_ms"], infer_p99_ms=res["stages"]["infer"]["p99_ms"],
                            total_p50_ms=res["p50_ms"], total_p99_ms=res["p99_ms"], decisions=res["decisions"])
                 rows.append(row)
+    def median(model: str, key: str) -> float:
+        return statistics.median(r[key] for r in rows if r["model"] == model)
+
     p50 = {m: [r["infer_p50_ms"] for r in rows if r["model"] == m] for m in ("single", "ensemble")}
     results = {"rows": rows,
                "single_infer_p50_ms": statistics.median(p50["single"]),
                "ensemble_infer_p50_ms": statistics.median(p50["ensemble"]),
-               "infer_p50_ratio": ratio_of_medians(p50["single"], p50["ensemble"])}
+               "infer_p50_ratio": ratio_of_medians(p50["single"], p50["ensemble"]),
+               # a decision's whole time in ldvrl-run (box, preprocessing, inference), median over the rounds
+               **{f"{m}_{k}_ms": median(m, f"{k}_ms") for m in ("single", "ensemble")
+                  for k in ("infer_p99", "total_p50", "total_p99")}}
     write_json_atomic(out, result_record("ensemble-cost", results, config={
         "single": portable_path(single), "single_sha256": sha256_file(single), "ensemble": portable_path(ensemble),
         "ensemble_sha256": sha256_file(ensemble), "rounds": rounds, "episodes": episodes}))
     print(f"infer p50: single {results['single_infer_p50_ms']:.3f} ms, ensemble {results['ensemble_infer_p50_ms']:.3f} "
           f"ms, x{results['infer_p50_ratio']:.2f} -> {out}")
+
+
+def int8_check(fp32: Path, int8: Path, out: Path, episodes: int) -> None:
+    """The int8 export against its fp32 source in closed loop: both flown by ``ldvrl-run`` on the same episodes,
+    compared episode by episode; the int8 file's own action agreement read from its sidecar."""
+    with tempfile.TemporaryDirectory(prefix="ldvrl-int8-") as d:
+        tmp = Path(d)
+        runs, recs = [], {}
+        for label, model in (("fp32", fp32), ("int8", int8)):
+            cmd = [_bin("ldvrl-run"), "--model", str(model), "--episodes", str(episodes), "--seeds", "0",
+                   "--sink", "null", "--no-progress", "--out", str(tmp / f"{label}.json")]
+            runs.append({"model": label, **_run(cmd, tmp)})
+            recs[label] = json.loads((tmp / f"{label}.json").read_text())["results"]
+    same = sum(a["outcome"] == b["outcome"] and a["length"] == b["length"]
+               for a, b in zip(recs["fp32"]["per_episode"], recs["int8"]["per_episode"], strict=True))
+    side = json.loads(Path(str(int8) + ".manifest.json").read_text())["results"]["parity"]
+    results = {"runs": runs, "episodes": episodes, "same_outcome_and_length": same,
+               **{f"{k}_success_rate": recs[k]["success_rate"] for k in ("fp32", "int8")},
+               **{f"{k}_success_ci95": recs[k]["success_ci95"] for k in ("fp32", "int8")},
+               "int8_argmax_agreement": side["argmax_agreement"], "int8_agreement_states": side["n_states"]}
+    write_json_atomic(out, result_record("int8-closed-loop", results, config={
+        "fp32": portable_path(fp32), "fp32_sha256": sha256_file(fp32), "int8": portable_path(int8),
+        "int8_sha256": sha256_file(int8), "episodes": episodes, "seeds": [0]}))
+    print(f"fp32 {results['fp32_success_rate']:.2f}, int8 {results['int8_success_rate']:.2f}; {same}/{episodes} "
+          f"episodes the same; int8 agrees with torch on {side['argmax_agreement']:.4f} of {side['n_states']} states "
+          f"-> {out}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -162,9 +195,19 @@ def main(argv: list[str] | None = None) -> None:
     c.add_argument("--out", type=Path, required=True)
     c.add_argument("--rounds", type=int, default=2)
     c.add_argument("--episodes", type=int, default=3)
+    q = sub.add_parser("int8", help="the int8 export against its fp32 source, closed loop on the same episodes")
+    q.add_argument("--fp32", type=Path, default=Path("weights/dqn.onnx"))
+    q.add_argument("--int8", type=Path, default=Path("weights/dqn-int8.onnx"))
+    q.add_argument("--out", type=Path, required=True)
+    q.add_argument("--episodes", type=int, default=50)
     args = ap.parse_args(argv)
     if args.what == "parity":
         parity(args.out, args.episodes)
+    elif args.what == "int8":
+        for p_ in (args.fp32, args.int8):
+            if not p_.is_file():
+                ap.error(f"{p_} is no file: give an exported policy (.onnx)")
+        int8_check(args.fp32.resolve(), args.int8.resolve(), args.out, args.episodes)
     else:
         for p_ in (args.single, args.ensemble):
             if not p_.is_file():

@@ -114,17 +114,17 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 #: model the test seeds have judged before is confirmed once on seeds that no choice and no report has seen
 #: (docs/generalisation.md, "Seeds", counts the looks each set has had). "test3"-"test5" are sealed splits
 #: no one has read, for studies (``ldvrl_bench/studies``): each judges the one candidate its study chooses, and
-#: a study's ledger refuses a second. "validation5" and "test6" are the lightweight study's own fresh pair
-#: (``studies/specs/lightweight.toml``): a choice among distilled students on seeds no earlier choice has fitted,
-#: and a sealed split no model has flown.
+#: a study's ledger refuses a second. "validation5" is the lightweight study's validation set (a choice among
+#: distilled students on seeds no earlier choice has fitted); "test6" judged its first recipe, "test7" the
+#: recipe it ships (``studies/specs/lightweight.toml``; docs/experiments/lightweight.md).
 SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,),
                                          "validation3": (400,), "validation4": (500,), "test2": (600,),
                                          "test3": (700,), "test4": (800,), "test5": (900,), "test6": (1000,),
-                                         "validation5": (1100,)}
+                                         "validation5": (1100,), "test7": (1200,)}
 
 
 #: The report-only seed sets: never chosen on.
-TEST_SPLITS = ("test", "test2", "test3", "test4", "test5", "test6")
+TEST_SPLITS = ("test", "test2", "test3", "test4", "test5", "test6", "test7")
 
 
 #: The seed sets a model may be chosen on (every one but the test sets).
