@@ -142,9 +142,11 @@ def run_study(spec: StudySpec, out: Path, *, executor: SerialExecutor | RayExecu
                 _say(log, f"{task['name']}: config or code changed since it ran; old trial kept at "
                           f"{store.set_aside(task['name']).name}")
             todo.append(task)
-        n, done = len(tasks), len(tasks) - len(todo)
-        _say(log, f"study {spec.name}: {n} trial{'s' if n != 1 else ''}, {done} done before, {len(todo)} to run "
-                  f"({executor.name} executor)")
+        n = len(tasks)
+        done = sum(1 for t in tasks if (r := store.record(t["name"])) is not None and r.get("key") == t["key"])
+        later = n - done - len(todo)  # trials --only leaves for another run
+        _say(log, f"study {spec.name}: {n} trial{'s' if n != 1 else ''}, {done} done before, {len(todo)} to run"
+                  + (f", {later} left for a later run (--only)" if later else "") + f" ({executor.name} executor)")
         t0 = time.perf_counter()
         count = {"done": done}
 

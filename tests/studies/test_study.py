@@ -188,3 +188,15 @@ def test_an_interrupted_study_says_what_it_kept_exits_143_and_continues(toy_spec
 def test_status_of_a_folder_without_a_study_is_one_line(tmp_path):
     assert "holds no study" in one_line_error(runner.invoke(app, ["study", "status", str(tmp_path)]))
     assert status  # imported for the API
+
+
+def test_only_says_which_trials_it_leaves_for_a_later_run(tmp_path):
+    import io
+
+    spec = parse_spec(TOY_SPEC)
+    first, second = io.StringIO(), io.StringIO()
+    run_study(spec, tmp_path / "s", executor=SerialExecutor(), log=first, read_test_split=False, only=["a-s0"])
+    assert "4 trials, 0 done before, 1 to run, 3 left for a later run (--only)" in first.getvalue()
+    run_study(spec, tmp_path / "s", executor=SerialExecutor(), log=second, read_test_split=False, only=["a-s1"])
+    assert "4 trials, 1 done before, 1 to run, 2 left for a later run (--only)" in second.getvalue()
+    assert "[2/4] a-s1: done" in second.getvalue()  # counted after the one done before
