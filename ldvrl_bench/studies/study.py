@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ldvrl_bench.agents.common import set_torch_threads
 from ldvrl_bench.evaluation.evaluate import summarize
 from ldvrl_bench.studies.executor import RayExecutor, SerialExecutor
 from ldvrl_bench.studies.ledger import Ledger, machine_ledger_path
@@ -123,6 +124,9 @@ def run_study(spec: StudySpec, out: Path, *, executor: SerialExecutor | RayExecu
     ``only`` runs just the named trials (the choice and the test read wait until every trial is done);
     ``read_test_split`` False stops after the choice."""
     spec = spec.with_budget(budget)
+    # the test read flies in this process: without this its torch ran on every core, and on a shared machine it
+    # starved the trials of a second study (each trial sets its own threads; the driver did not)
+    set_torch_threads(threads)
     store = Store(out)
     with study_lock(store.dir):
         store.open_study(spec.source, spec.sha256, spec.name, budget, code_version())

@@ -200,3 +200,19 @@ def test_only_says_which_trials_it_leaves_for_a_later_run(tmp_path):
     run_study(spec, tmp_path / "s", executor=SerialExecutor(), log=second, read_test_split=False, only=["a-s1"])
     assert "4 trials, 1 done before, 1 to run, 2 left for a later run (--only)" in second.getvalue()
     assert "[2/4] a-s1: done" in second.getvalue()  # counted after the one done before
+
+
+def test_the_study_process_flies_its_test_read_on_the_study_s_threads(tmp_path):
+    """The choice and the test read run in the driver: it takes the study's thread count, not torch's default
+    (a second run with every trial done runs no trial, so only the driver's own setting can set it)."""
+    import torch
+
+    spec = parse_spec(TOY_SPEC).with_budget("tiny")
+    run_study(spec, tmp_path / "s", executor=SerialExecutor(), log=False, read_test_split=False)
+    torch.set_num_threads(2)
+    try:
+        st = run_study(spec, tmp_path / "s", executor=SerialExecutor(), log=False, threads=1)
+        assert st["test"] is not None  # the test read ran in this process
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(1)
