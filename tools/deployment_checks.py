@@ -2,7 +2,7 @@
 envelope, every command as run, the load average around each run):
 
     python tools/deployment_checks.py parity --out docs/results/deployment/parity.json
-    python tools/deployment_checks.py cost --single SINGLE.onnx --out docs/results/deployment/ensemble-cost.json
+    python tools/deployment_checks.py cost --out docs/results/deployment/single-vs-ensemble.json
     python tools/deployment_checks.py int8 --out docs/results/deployment/int8-closed-loop.json
 
 ``parity``: ``ldvrl-run`` flies the shipped ONNX export (``weights/dqn.onnx``) in the embedded sim and ``evaluate``
@@ -10,11 +10,17 @@ flies the torch model (``weights/dqn-depth-stack.pt``) on the same 20 episodes o
 seed 0; ``evaluate`` given the default world's ``--env-set``s, since a plain ``evaluate --run`` flies a model in
 its training env), and the two are compared episode by episode (outcome, length, return).
 
-``cost``: the shipped ensemble's inference against a single network's, side by side: ``ldvrl-run --source sim
---episodes 3 --sink null`` on each model, alternated (``--rounds`` times each), the ``infer`` stage's p50 / p99
-per run and the ratio of the medians. SINGLE is a single network's export, e.g. member 0 of the ensemble
-(``ldvrl-bench agent member weights/dqn-depth-stack.pt --index 0 --out M.pt``, then ``ldvrl-bench export --run
-M.pt --out SINGLE.onnx``). On a shared machine only the ratio measured side by side means much.
+``cost``: the ensemble's inference against a single network's, side by side: ``ldvrl-run --source sim
+--episodes 3 --sink null`` on each model, alternated (``--rounds`` times each), the ``infer`` stage's and the whole
+decision's p50 / p99 per run and the ratio of the medians. By default the single network is the shipped
+``weights/dqn.onnx`` (the distilled network) and the ensemble ``weights/dqn-ensemble.onnx``; ``--single`` takes
+another, e.g. member 0 of the ensemble (``ldvrl-bench agent member weights/dqn-ensemble.pt --index 0 --out M.pt``,
+then ``ldvrl-bench export --run M.pt --out SINGLE.onnx``). On a shared machine only the ratio measured side by side
+means much.
+
+``int8``: the int8 export (``weights/dqn-int8.onnx``) against its fp32 source (``weights/dqn.onnx``) in closed
+loop: both flown by ``ldvrl-run`` on the same episodes, compared episode by episode, with the int8 file's own
+action agreement from its sidecar.
 """
 
 from __future__ import annotations
@@ -190,8 +196,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--episodes", type=int, default=20)
     c = sub.add_parser("cost", help="the ensemble's inference against a single network's, side by side")
-    c.add_argument("--single", type=Path, required=True, help="a single network's ONNX export")
-    c.add_argument("--ensemble", type=Path, default=Path("weights/dqn.onnx"))
+    c.add_argument("--single", type=Path, default=Path("weights/dqn.onnx"), help="a single network's ONNX export")
+    c.add_argument("--ensemble", type=Path, default=Path("weights/dqn-ensemble.onnx"))
     c.add_argument("--out", type=Path, required=True)
     c.add_argument("--rounds", type=int, default=2)
     c.add_argument("--episodes", type=int, default=3)

@@ -82,7 +82,7 @@ def ensemble(
 
 
 def member(
-    model: Path = typer.Argument(..., help="A Q-ensemble model file (e.g. weights/dqn-depth-stack.pt)."),
+    model: Path = typer.Argument(..., help="A Q-ensemble model file (e.g. weights/dqn-ensemble.pt)."),
     index: int = typer.Option(..., "--index", help="Which member: 0 to the member count - 1."),
     out: Path = typer.Option(..., help="Destination .pt (a new file)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
@@ -103,7 +103,7 @@ def member(
 
 def distill(
     out: Path = typer.Option(..., help="The run folder (new, or one to --resume)."),
-    teacher: str = typer.Option("weights/dqn-depth-stack.pt", help="The model file whose greedy actions the "
+    teacher: str = typer.Option("weights/dqn-ensemble.pt", help="The model file whose greedy actions the "
                                 "student learns (default: the shipped ensemble)."),
     seed: int = typer.Option(0, help="Seeds the student (its starting member), the episodes and the sampling."),
     set_: list[str] = typer.Option([], "--set", help="A setting of the recipe, FIELD=VALUE (repeatable): rounds, "

@@ -75,7 +75,7 @@ INITS = ("member", "fresh")
 class DistillConfig:
     """One distillation run (``--set FIELD=VALUE`` / a study's ``distill_set``, type-checked per field)."""
 
-    teacher: str = "weights/dqn-depth-stack.pt"
+    teacher: str = "weights/dqn-ensemble.pt"
     """the model file whose greedy actions are learned (the shipped ensemble by default; relative paths are
     tried as given, then against the checkout)"""
     seed: int = 0
@@ -162,7 +162,7 @@ def resolve_teacher(path: str) -> Path:
         p = checkout_root() / p  # type: ignore[operator]
     if not p.is_file():
         raise ValueError(f"distill teacher {path} does not exist (give a DQN model file, e.g. "
-                         f"weights/dqn-depth-stack.pt)")
+                         f"weights/dqn-ensemble.pt)")
     return p
 
 

@@ -259,7 +259,10 @@ def test_check_states_can_come_from_a_recording(tmp_path):
     recording = Path(__file__).resolve().parents[2] / "datasets" / "dqn-episodes.npz"
     res = ex.export_model(WEIGHTS / "dqn-depth-stack.pt", tmp_path / "dqn.onnx", states_from=recording)
     par = res["parity"]
-    assert par["ok"] and par["n_states"] == 250 and par["states"].startswith("250 decisions of the recording")
+    with np.load(recording) as z:
+        decisions = len(z["actions"])  # the recording's own count, read from its arrays
+    assert par["ok"] and par["n_states"] == decisions
+    assert par["states"].startswith(f"{decisions} decisions of the recording")
     # a recording of other frames is refused, naming both layouts
     with pytest.raises(ValueError, match="has frames .* the model reads"):
         ex.export_model(_tiny_model(tmp_path), tmp_path / "tiny.onnx", states_from=recording)

@@ -6,6 +6,7 @@ import json
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import pytest
 from policy_models import linear_policy_bytes, steering_weights, write_policy
 from policy_models import metadata as policy_metadata
@@ -172,8 +173,10 @@ def test_the_shipped_model_replays_the_shipped_recording():
     res = run("--model", SHIPPED_ONNX, "--source", SHIPPED_RECORDING, "--json", "--no-progress")
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip, for the shipped mirrored
-    # ensemble one voter's Hover near-tie (3 of 250, docs/runtime.md); a preprocessing bug (a box left in pixels,
-    # depth codes not dequantised) drops agreement far below this
-    assert out["compared_decisions"] == 250 and out["agreement"] >= 0.98
+    # uint8 depth in the recording vs float32 when it was recorded: near-ties may flip (for the shipped network 1
+    # of 243, docs/runtime.md); a preprocessing bug (a box left in pixels, depth codes not dequantised) drops
+    # agreement far below this. The count is the recording's own, read here from its arrays.
+    with np.load(SHIPPED_RECORDING) as z:
+        decisions = len(z["actions"])
+    assert out["compared_decisions"] == decisions and out["agreement"] >= 0.98
     assert out["policy"]["checked_against_manifest"] is True
