@@ -149,14 +149,14 @@ def test_numbers_are_read_as_documented() -> None:
 
 
 def test_a_planted_mismatch_is_caught() -> None:
-    good = next(c for c in REG.claims if c.id == "shipped.test.as-trained")
+    good = next(c for c in REG.claims if c.id == "ensemble.test.as-trained")
     assert mismatches(good) == []
     wrong_value = Claim(**{**good.__dict__, "value": "0.98"})
     wrong_ci = Claim(**{**good.__dict__, "ci": ("1.00", "0.98")})
     assert mismatches(wrong_value) and "registered 0.98" in mismatches(wrong_value)[0]
     assert mismatches(wrong_ci) and "CI bound 0.98" in mismatches(wrong_ci)[0]
     stale = Registry([Claim(**{**good.__dict__, "model_sha256": "0" * 64})])
-    assert _stale_commands(stale) and "weights/dqn-depth-stack.pt" in _stale_commands(stale)[0]
+    assert _stale_commands(stale) and "weights/dqn-ensemble.pt" in _stale_commands(stale)[0]
     doc = ("## S\n\nFile `docs/results/phase9/test-mirror/suite.json`: as trained 1.00 [1.00, 1.00], "
            "mirrored 0.96, on-path 0.71, speed-2.5 0.46 [0.34, 0.62].\n")
     found = [m.split(": ")[1].split()[0] for m in _covered_by_sections("docs/results.md", doc, REG, [])]
