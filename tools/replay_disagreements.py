@@ -4,8 +4,9 @@
 
 Feeds every decision of an episode recording (``ldvrl-bench dataset episodes``) to MODEL, from the recording's uint8
 depth codes exactly as ``ldvrl-run --source RECORDING`` does, and prints each decision where the model's action
-differs from the recorded one (taken on float depth when it was recorded). For a Q-ensemble it prints each voter's
-first two actions and their Q margin, and for a mirrored ensemble the mirror twins too: a voter whose margin is a
+differs from the recorded one (taken on float depth when it was recorded), with each voter's first two actions and
+their margin: a single network (the shipped ``weights/dqn-depth-stack.pt``) is one voter; a Q-ensemble (e.g.
+``weights/dqn-ensemble.pt``) has one per member, and a mirrored ensemble the mirror twins too: a voter whose margin is a
 near-tie is one the codes' 0.04 m depth error can flip, and under the vote rules one voter's flip can move the
 ensemble's action however large its output margin (docs/runtime.md). Prints a JSON object: the decision count, and per
 disagreement the recorded and replayed actions and the voters."""

@@ -104,14 +104,15 @@ def member(
 def distill(
     out: Path = typer.Option(..., help="The run folder (new, or one to --resume)."),
     teacher: str = typer.Option("weights/dqn-ensemble.pt", help="The model file whose greedy actions the "
-                                "student learns (default: the shipped ensemble)."),
+                                "student learns (default: the Q-ensemble the shipped network was distilled "
+                                "from)."),
     seed: int = typer.Option(0, help="Seeds the student (its starting member), the episodes and the sampling."),
     set_: list[str] = typer.Option([], "--set", help="A setting of the recipe, FIELD=VALUE (repeatable): rounds, "
                                    "episodes_per_round, teacher_mix, epochs, batch_size, learning_rate, init "
                                    "(member / fresh), mirror_augment, extra_conditions, extra_fraction, threads."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out after its last finished round."),
 ) -> None:
-    """Distil a model (the shipped Q-ensemble by default) into ONE network of its members' architecture (DAgger).
+    """Distil a model (by default the Q-ensemble weights/dqn-ensemble.pt) into ONE network (DAgger).
 
     The teacher flies round 0 of its own training distribution; each later round the student flies more of each
     episode and the teacher labels every state; after each round the student learns the teacher's actions on

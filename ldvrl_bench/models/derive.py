@@ -172,8 +172,8 @@ def ensemble_member(src: str | os.PathLike[str], index: int, dst: str | os.PathL
                     force: bool = False) -> dict[str, Any]:
     """Write ``dst``: member ``index`` of the Q-ensemble model file ``src`` as a plain single-network DQN model.
 
-    Why: the shipped model is an ensemble of tuned single networks; one of them, flown alone, is the
-    single network beside it (its cost and its score), without the member's own snapshot file. The file is
+    Why: the ensemble (``weights/dqn-ensemble.pt``) is made of tuned single networks; one of them, flown alone, is
+    the single network beside it (its cost and its score), without the member's own snapshot file. The file is
     ``src``'s record with ``agent_config.ensemble_members`` 1, ``ensemble_rule`` "mean" and ``ensemble_mirror``
     false, and the policy's Q-network the member's ``members.K.*`` tensors without the prefix. Where ``src``
     names its members (``derived_from.models``), the member's episode and run seed are restored and its entry

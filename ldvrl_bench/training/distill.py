@@ -1,11 +1,12 @@
 """Policy distillation (DAgger): one Q-network-shaped student learns to act as a teacher model acts, in the
 states the student itself visits (``ldvrl-bench agent distill``; a study's ``recipe = "distill"``).
 
-Why: the shipped tracker is a Q-ensemble of three networks voting on the frames and on their mirror image
-under a cautious rule (:class:`ldvrl_bench.agents.networks.QEnsemble`): six forward passes per decision. Its
-policy is what generalises; its cost is not the paper's one small network. Distillation keeps the policy and
-drops the cost: the student has the members' architecture (the paper's frame-stack network) and is trained by
-supervised learning on the teacher's actions, which needs no reward, no replay and no exploration schedule.
+Why: the Q-ensemble (``weights/dqn-ensemble.pt``, the shipped tracker until its distilled network replaced it)
+is three networks voting on the frames and on their mirror image under a cautious rule
+(:class:`ldvrl_bench.agents.networks.QEnsemble`): six forward passes per decision. Its policy is what
+generalises; its cost is not the paper's one small network. Distillation keeps the policy and drops the cost:
+the student has the members' architecture (the paper's frame-stack network) and is trained by supervised
+learning on the teacher's actions, which needs no reward, no replay and no exploration schedule.
 
 The recipe, read top to bottom in :func:`distill`:
 
@@ -76,8 +77,8 @@ class DistillConfig:
     """One distillation run (``--set FIELD=VALUE`` / a study's ``distill_set``, type-checked per field)."""
 
     teacher: str = "weights/dqn-ensemble.pt"
-    """the model file whose greedy actions are learned (the shipped ensemble by default; relative paths are
-    tried as given, then against the checkout)"""
+    """the model file whose greedy actions are learned (the ensemble, ``weights/dqn-ensemble.pt``, by default;
+    relative paths are tried as given, then against the checkout)"""
     seed: int = 0
     """seeds the student's initialisation (``fresh``), its member (``member``), the episodes and the sampling"""
     init: str = "member"

@@ -31,7 +31,7 @@ def _seeded(path, seed: int, episode: int):
 
 @pytest.fixture()
 def ensemble(tmp_path):
-    """A cautious mirrored ensemble of three seeded networks (as the shipped model is built), and its sources."""
+    """A cautious mirrored ensemble of three seeded networks (as weights/dqn-ensemble.pt is built), and its sources."""
     srcs = [_seeded(tmp_path / f"s{k}.pt", seed=10 + k, episode=200 + 50 * k) for k in range(3)]
     ens = tmp_path / "ens.pt"
     ensemble_models(srcs, ens, rule="cautious", mirror=True)
