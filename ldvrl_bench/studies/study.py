@@ -101,7 +101,10 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
     references = {c.name: str(resolve_model(c.model)) for c in spec.candidates if c.reference and c.model is not None}
     res = judge(chosen["model_files"] + [m for m in references.values() if m not in chosen["model_files"]],
                 [p for p in baselines if p is not None], judging)
+    # every flown model named as the study names it (its trial, or the reference's name), not by its file: the
+    # record then names no folder of the machine that flew it
     ref_label = {m: name for name, m in references.items()}
+    label = {**ref_label, **dict(zip(chosen["model_files"], chosen["trials"], strict=True))}
     episodes = [e for c in res["cells"] if c["policy"] in chosen["model_files"] for e in c["episodes"]]
     by_condition = {}
     for cond in judging["conditions"]:
@@ -110,9 +113,10 @@ def read_test(spec: StudySpec, store: Store, choice: dict[str, Any]) -> dict[str
         by_condition[cond] = summarize(mine)
     return {"split": spec.test.split, "candidate": chosen["candidate"], "models": chosen["models"],
             "summary": summarize(episodes), "conditions": by_condition,
+            "trials": {label[m]: res["pooled"][m] for m in chosen["model_files"]},
             "baselines": {ref_label.get(p, p): res["pooled"][p] for p in res["pooled"]
                           if p not in chosen["model_files"]},
-            "cells": [{"policy": ref_label.get(c["policy"], c["policy"]), "condition": c["condition"],
+            "cells": [{"policy": label.get(c["policy"], c["policy"]), "condition": c["condition"],
                        "summary": c["summary"]} for c in res["cells"]]}
 
 

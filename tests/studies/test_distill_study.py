@@ -89,7 +89,9 @@ def test_a_distill_study_chooses_among_students_and_flies_the_reference_beside_o
     test = st["test"]
     assert test["candidate"] == st["choice"]["chosen"] and test["candidate"] in ("plain", "slow")
     assert set(test["baselines"]) == {"teacher"}  # named as in the spec, flown on the same episodes
-    assert {c["policy"] for c in test["cells"]} >= {"teacher"}
+    chosen_trial = f"{test['candidate']}-s{0 if test['candidate'] == 'plain' else 1}"
+    assert {c["policy"] for c in test["cells"]} == {"teacher", chosen_trial}  # named as the study names them
+    assert set(test["trials"]) == {chosen_trial} and str(tmp_path) not in str(test["cells"])
     reads = Ledger(tmp_path / "s").entries()
     assert [e["candidate"] for e in reads] == [test["candidate"]]  # the reference spends no look
     rec = store.record(f"{test['candidate']}-s{0 if test['candidate'] == 'plain' else 1}")
