@@ -21,7 +21,8 @@ from ldvrl_runtime.stats import MAX_N_BOOT
 runner = CliRunner()
 CPUS = len(os.sched_getaffinity(0))
 seed = st.integers(0, 50)
-nonnumber = st.text("abcxyz!_ ", min_size=1, max_size=5).map(lambda t: f"1{t}")  # "1" then a non-digit
+# "1" then a non-digit; a suffix of spaces alone is no error (a part is stripped: "1 " is seed 1)
+nonnumber = st.text("abcxyz!_ ", min_size=1, max_size=5).filter(lambda t: t.strip()).map(lambda t: f"1{t}")
 
 bad_seeds = st.one_of(
     st.tuples(seed, seed).map(lambda ab: f"{ab[0]},{ab[1]},{ab[0]}"),                    # a seed twice
