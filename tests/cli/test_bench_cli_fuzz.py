@@ -54,7 +54,7 @@ evaluate_value = st.one_of(
     bad_n_boot.map(lambda v: [f"--n-boot={v}"]),
     st.integers(max_value=0).map(lambda v: [f"--episodes={v}"]),
     bad_env_set.map(lambda v: ["--env-set", v]),
-    st.sampled_from(["train", "val", "test6", "validation5"]).map(lambda v: ["--suite", "smoke", "--split", v]),
+    st.sampled_from(["train", "val", "test99", "validation99"]).map(lambda v: ["--suite", "smoke", "--split", v]),
     st.sampled_from(["full", "smoke2"]).map(lambda v: ["--suite", v]),
     st.sampled_from(["as_trained", "obstacles-x3"]).map(lambda v: ["--suite", "smoke", "--condition", v]),
     st.sampled_from(["greedy", "dqn", "servo2"]).map(lambda v: ["--policy", v]),
