@@ -29,6 +29,8 @@ WITHOUT_FORCE = {
     "ldvrl-bench dataset detect": "a resumable dataset folder (--resume)",
     "ldvrl-bench train-detector": "a run folder, continued with --resume, never replaced",
     "ldvrl-bench detector train": "a run folder, continued with --resume, never replaced",
+    "ldvrl-bench agent distill": "a run folder, continued with --resume; a folder of another config or of other "
+                                 "files is refused, never replaced",
 }
 
 

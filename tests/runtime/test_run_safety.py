@@ -144,12 +144,12 @@ def test_threads_beyond_the_machine_are_refused(tmp_path, threads):
 def test_an_interrupted_run_writes_the_finished_episodes(tmp_path, monkeypatch, signum, code):
     real_serve = run_cli.serve
 
-    def serve_then_signal(src, tracker, snk, *, detector_for, on_episode):
+    def serve_then_signal(src, tracker, snk, *, detector_for, on_episode, **passed):
         def first_then_stop(rec):
             on_episode(rec)
             os.kill(os.getpid(), signum)  # a real signal, through the handler ldvrl-run installs
 
-        return real_serve(src, tracker, snk, detector_for=detector_for, on_episode=first_then_stop)
+        return real_serve(src, tracker, snk, detector_for=detector_for, on_episode=first_then_stop, **passed)
 
     monkeypatch.setattr(run_cli, "serve", serve_then_signal)
     dest = tmp_path / "run.json"
