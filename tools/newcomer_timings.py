@@ -44,6 +44,16 @@ def _shown(cmd: list[str]) -> str:
     return " ".join("python" if c == sys.executable else tmp.sub("TMP", c) for c in cmd)
 
 
+#: A local folder or file URL in a log line (pip names this machine's package index in its warnings).
+_LOCAL_LOCATION = re.compile(r"file://(/[^'\"\s]*)")
+
+
+def _portable_line(line: str) -> str:
+    """A log line as a result file keeps it: a local file URL reduced to its last part, the temp folder as TMP."""
+    line = _LOCAL_LOCATION.sub(lambda m: "file://.../" + m.group(1).rstrip("/").rsplit("/", 1)[-1] + "/", line)
+    return re.sub(re.escape(tempfile.gettempdir()) + r"/[^/\s]+", "TMP", line)
+
+
 def _timed(cmd: list[str], env: dict[str, str], cwd: Path, log: Path) -> dict[str, Any]:
     before = _load()
     t0 = time.perf_counter()
@@ -51,7 +61,7 @@ def _timed(cmd: list[str], env: dict[str, str], cwd: Path, log: Path) -> dict[st
         res = subprocess.run(cmd, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT, check=False)
     wall = time.perf_counter() - t0
     return {"command": _shown(cmd), "rc": res.returncode, "wall_s": round(wall, 1), "load_before": before,
-            "load_after": _load(), "log_tail": log.read_text().strip().splitlines()[-3:]}
+            "load_after": _load(), "log_tail": [_portable_line(x) for x in log.read_text().strip().splitlines()[-3:]]}
 
 
 def _time_tests(out: Path, extra: list[str]) -> None:
