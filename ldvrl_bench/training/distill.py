@@ -101,7 +101,7 @@ class DistillConfig:
     hover_weight: float = 1.0
     """the weight of a Hover label in the cross-entropy (the others weigh 1). The cautious teacher hovers wherever
     any of its voters ranks Hover first, a rule one network reproduces least well: unweighted, a student
-    under-hovers (it recalls about half the teacher's Hovers on held-out states), and under-hovering behind a slow
+    under-hovers (it misses many of the teacher's Hovers on held-out states), and under-hovering behind a slow
     target closes in and loses it. A weight above 1 moves the student's boundary toward Hover, the cautious
     preference built into the training targets instead of a vote"""
     extra_conditions: tuple[str, ...] = ()
