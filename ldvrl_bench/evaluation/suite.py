@@ -116,15 +116,18 @@ SUITES: dict[str, tuple[tuple[str, ...], int]] = {
 #: no one has read, for studies (``ldvrl_bench/studies``): each judges the one candidate its study chooses, and
 #: a study's ledger refuses a second. "validation5" is the lightweight study's validation set (a choice among
 #: distilled students on seeds no earlier choice has fitted); "test6" judged its first recipe, "test7" the
-#: recipe it ships (``studies/specs/lightweight.toml``; docs/experiments/lightweight.md).
+#: recipe it ships (``studies/specs/lightweight.toml``; docs/experiments/lightweight.md). "validation6" and
+#: "test8" are the hold study's (``studies/specs/lightweight-hold.toml``): a choice among students trained with a
+#: rule that validation5's slow-target episodes suggested is made on seeds that did not suggest it.
 SEED_SETS: dict[str, tuple[int, ...]] = {"validation": (100,), "test": (200,), "validation2": (300,),
                                          "validation3": (400,), "validation4": (500,), "test2": (600,),
                                          "test3": (700,), "test4": (800,), "test5": (900,), "test6": (1000,),
-                                         "validation5": (1100,), "test7": (1200,)}
+                                         "validation5": (1100,), "test7": (1200,), "validation6": (1300,),
+                                         "test8": (1400,)}
 
 
 #: The report-only seed sets: never chosen on.
-TEST_SPLITS = ("test", "test2", "test3", "test4", "test5", "test6", "test7")
+TEST_SPLITS = ("test", "test2", "test3", "test4", "test5", "test6", "test7", "test8")
 
 
 #: The seed sets a model may be chosen on (every one but the test sets).

@@ -13,7 +13,8 @@ The recipe, read top to bottom in :func:`distill`:
 1. **Round 0**: the teacher flies ``episodes_per_round`` episodes of its own training distribution (its
    recorded env config and sensor wrappers: new worlds, both paths, jittered speeds, stereo-depth noise, box
    noise, dropped frames), plus ``extra_conditions`` (suite conditions whose changes are applied on top, for
-   a share ``extra_fraction`` of the episodes). Every state is kept with the teacher's action.
+   a share ``extra_fraction`` of the episodes). Every state is kept with the teacher's action, corrected by the
+   hold rule when ``hold_distance_m`` is set (:func:`hold_label`: no MoveForward into a near target).
 2. **Round k >= 1** (DAgger, Ross et al. 2011): each step the teacher acts with probability
    ``teacher_mix ** k``, else the student; the teacher labels every state either way. So the data comes to
    cover the states the *student's* mistakes lead to, which behaviour cloning alone never sees.
@@ -31,8 +32,8 @@ for the ensemble's vote score.
 
 Outputs in the run folder: ``model.pt`` (a plain single-network DQN model file: the teacher's run, env and frame
 configs, one network, ``derived_from`` naming the teacher and its sha256), ``rounds.jsonl`` (per round: states,
-the student's agreement with the teacher on the states it flew, its rollouts' success, the training loss and
-wall time), ``distill.json`` (the config), and ``data/round-K.npz`` + ``checkpoints/round-K.pt``: a killed run
+the student's agreement with the labels on the states it flew, its rollouts' success, the labels the hold rule
+changed, the training loss and wall time), ``distill.json`` (the config), and ``data/round-K.npz`` + ``checkpoints/round-K.pt``: a killed run
 resumes after its last finished round, exactly (each round's env seeds and sampling come from
 ``(seed, round)``).
 """
@@ -104,6 +105,13 @@ class DistillConfig:
     under-hovers (it misses many of the teacher's Hovers on held-out states), and under-hovering behind a slow
     target closes in and loses it. A weight above 1 moves the student's boundary toward Hover, the cautious
     preference built into the training targets instead of a vote"""
+    hold_distance_m: float = 0.0
+    """a teacher's MoveForward label becomes Hover while the target is nearer than this (metres on the ground, the
+    env's ``target_distance_m``; 0: off): the hold rule, a correction of the teacher instead of a copy. Behind a
+    slow target the teacher (and every student of it) flies on into the last 3 m, the target passes under the
+    camera and is lost; the servo, which holds once the box is tall, never loses it
+    (docs/experiments/lightweight.md). The labels use the simulator's distance; the student sees only the frames
+    and the box, whose depth shows how near the target is"""
     extra_conditions: tuple[str, ...] = ()
     """suite conditions (``ldvrl_bench.evaluation.suite.CONDITIONS``) whose env changes and wrappers are put on
     top of the teacher's training world for ``extra_fraction`` of the episodes, each condition equally often
@@ -131,6 +139,8 @@ class DistillConfig:
             raise bad("learning_rate", "must be > 0")
         if not self.hover_weight > 0:
             raise bad("hover_weight", "must be > 0")
+        if not 0.0 <= self.hold_distance_m < float("inf"):
+            raise bad("hold_distance_m", "must be a distance in metres >= 0 (0: no hold rule)")
         unknown = [c for c in self.extra_conditions if c not in CONDITIONS]
         if unknown:
             raise bad("extra_conditions", f"{unknown} are not suite conditions: choose from {list(CONDITIONS)}")
@@ -201,6 +211,21 @@ def _episode_settings(cfg: DistillConfig, round_k: int) -> list[str | None]:
     return [order[i] for i in rng.permutation(len(order))]
 
 
+def hold_label(label: int, distance_m: float | None, hold_distance_m: float) -> int:
+    """THE hold rule: Hover instead of a MoveForward ``label`` while the target is nearer than ``hold_distance_m``
+    (strictly); any other label, a farther target, or the rule off (0) keep ``label``.
+
+    >>> [hold_label(int(Action.MOVE_FORWARD), d, 4.0) == int(Action.HOVER) for d in (3.99, 4.0)]
+    [True, False]
+    """
+    if hold_distance_m <= 0 or label != int(Action.MOVE_FORWARD):
+        return label
+    if distance_m is None:
+        raise ValueError("distill hold_distance_m needs an env that reports target_distance_m (the tracking env "
+                         "does; the toy task does not): set hold_distance_m=0")
+    return int(Action.HOVER) if distance_m < hold_distance_m else label
+
+
 def _round_path(out: Path, kind: str, k: int) -> Path:
     return out / ("data" if kind == "data" else "checkpoints") / f"round-{k:03d}.{'npz' if kind == 'data' else 'pt'}"
 
@@ -211,16 +236,20 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
     rng = np.random.default_rng([cfg.seed, k, 0])
     beta = cfg.teacher_mix ** k
     codes, boxes, labels, student_acts, flown_by_student = [], [], [], [], []
-    successes = []
+    successes, held = [], 0
     student.eval()
     for i, setting in enumerate(_episode_settings(cfg, k)):
         env = envs[setting]
-        obs, _ = env.reset(seed=train_env_seed(cfg.seed, EPISODE_OFFSET + k * cfg.episodes_per_round + i))
+        obs, info = env.reset(seed=train_env_seed(cfg.seed, EPISODE_OFFSET + k * cfg.episodes_per_round + i))
+        if cfg.hold_distance_m > 0 and "target_distance_m" not in info:
+            hold_label(int(Action.MOVE_FORWARD), None, cfg.hold_distance_m)  # raises: the rule cannot be applied
         while True:
             c, box = obs_to_codes(obs, spec)
             frames = codes_to_input(c, spec)[None]
             nbox = normalize_bbox(box, spec.width, spec.height)[None].astype(np.float32)
-            label = int(teacher.actions(frames, nbox)[0])
+            teacher_label = int(teacher.actions(frames, nbox)[0])
+            label = hold_label(teacher_label, info.get("target_distance_m"), cfg.hold_distance_m)
+            held += label != teacher_label
             with torch.no_grad():
                 mine = int(student(to_tensor_frames(frames, teacher.channels_last), torch.from_numpy(nbox))
                            .argmax(dim=1)[0])
@@ -241,7 +270,7 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
              "success_rate": float(np.mean(successes)),
              "agreement": float(np.mean(labels_a == mine_a)),
              "agreement_on_student_steps": float(np.mean(labels_a[flown] == mine_a[flown])) if flown.any() else None,
-             "student_steps": int(flown.sum())}
+             "student_steps": int(flown.sum()), "held": held}
     return {"codes": np.stack(codes), "boxes": np.stack(boxes), "labels": labels_a.astype(np.int64)}, stats
 
 
@@ -406,4 +435,5 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
             "time_s": {"collect_s": collect_s, "train_s": train_s, "wall_s": collect_s + train_s}}
 
 
-__all__ = ["DistillConfig", "distill", "distill_config", "label_loss", "mirror_batch", "resolve_teacher"]
+__all__ = ["DistillConfig", "distill", "distill_config", "hold_label", "label_loss", "mirror_batch",
+           "resolve_teacher"]

@@ -52,7 +52,7 @@ def test_the_rule_orders_by_mean_then_lowest_then_return_across_records(tool):
     ([{**FIRST, "cells": []}], "the records hold no cells: fly some snapshots first"),
     ([_record({("a", "as-trained"): (1.0, 1.0)}, split="test")],
      "record 1 was flown on the 'test' split: choose on validation seeds only, ['validation', 'validation2', "
-     "'validation3', 'validation4', 'validation5'] (choosing on the test seeds would tune on them)"),
+     "'validation3', 'validation4', 'validation5', 'validation6'] (choosing on the test seeds would tune on them)"),
     ([FIRST, _record({("a", "speed-1.0"): (0.5, 1.0)}, split="test2")],
      "record 2 was flown on the 'test2' split: choose on validation seeds only"),
     ([FIRST, _record({("a", "speed-1.0"): (0.5, 1.0)}, episodes=50)],

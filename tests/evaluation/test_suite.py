@@ -71,7 +71,8 @@ def test_seed_sets_are_disjoint_from_training_selection_and_each_other():
     assert not val4 & (test | val | val2 | val3 | selection)
     assert not test2 & (test | val | val2 | val3 | val4 | selection)
     assert all(s % 2 == 1 for s in test | val | val2 | val3 | val4 | test2)  # training env seeds are all even
-    fresh = [set(suite_env_seeds(name, n)) for name in ("test3", "test4", "test5", "test6", "validation5", "test7")]
+    fresh = [set(suite_env_seeds(name, n)) for name in ("test3", "test4", "test5", "test6", "validation5", "test7",
+                                                                 "validation6", "test8")]
     earlier = test | val | val2 | val3 | val4 | test2 | selection
     for k, split in enumerate(fresh):
         assert len(split) == n and not split & earlier and all(s % 2 == 1 for s in split)
@@ -79,10 +80,13 @@ def test_seed_sets_are_disjoint_from_training_selection_and_each_other():
     assert suite_env_seeds("test3", 1) == [1_400_004_201]  # by hand: 2 * 700 * 1_000_003 + 1
     assert SEED_SETS == {"validation": (100,), "test": (200,), "validation2": (300,), "validation3": (400,),
                          "validation4": (500,), "test2": (600,), "test3": (700,), "test4": (800,), "test5": (900,),
-                         "test6": (1000,), "validation5": (1100,), "test7": (1200,)}
+                         "test6": (1000,), "validation5": (1100,), "test7": (1200,), "validation6": (1300,),
+                         "test8": (1400,)}
     # never a test set
-    assert VALIDATION_SPLITS == ("validation", "validation2", "validation3", "validation4", "validation5")
+    assert VALIDATION_SPLITS == ("validation", "validation2", "validation3", "validation4", "validation5",
+                                 "validation6")
     assert suite_env_seeds("test7", 1) == [2_400_007_201]  # by hand: 2 * 1200 * 1_000_003 + 1
+    assert suite_env_seeds("test8", 2) == [2_800_008_401, 2_800_008_403]  # 2 * 1400 * 1_000_003 + 1, + 2
     # by hand: eval_env_seed(200, 0) = 2 * 200 * 1_000_003 + 1, and 2 * 300 * 1_000_003 + 1
     assert suite_env_seeds("test", 2) == [400_001_201, 400_001_203]
     assert suite_env_seeds("validation2", 1) == [600_001_801]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -13,20 +14,23 @@ from cli_output import one_line_error
 from toy_teacher import SPEC, toy_teacher
 from typer.testing import CliRunner
 
-from ldvrl_bench.agents.networks import QNetwork, mirror_boxes
+from ldvrl_bench.agents.networks import NetworkConfig, QNetwork, mirror_boxes
 from ldvrl_bench.cli import app
 from ldvrl_bench.runs.model_files import load_model
+from ldvrl_bench.sim.envs import make_env
 from ldvrl_bench.training.distill import (
     DistillConfig,
+    _collect,
     _episode_settings,
     distill,
     distill_config,
+    hold_label,
     label_loss,
     mirror_batch,
 )
 from ldvrl_runtime.actions import Action
 from ldvrl_runtime.detectors.model_files import sha256_file
-from ldvrl_runtime.frames import codes_to_input, normalize_bbox
+from ldvrl_runtime.frames import FrameSpec, codes_to_input, normalize_bbox
 
 runner = CliRunner(env={"COLUMNS": "250"})
 
@@ -113,6 +117,80 @@ def test_the_loss_weighs_a_hover_label_by_hover_weight(w):
     assert float(loss) == pytest.approx(expected, rel=1e-6)
     with pytest.raises(ValueError, match="hover_weight=0.0"):
         DistillConfig(hover_weight=0.0)
+
+
+@pytest.mark.parametrize(("label", "distance", "hold", "expected"), [
+    (Action.MOVE_FORWARD, 3.99, 4.0, Action.HOVER),         # nearer than the hold distance: held
+    (Action.MOVE_FORWARD, 4.0, 4.0, Action.MOVE_FORWARD),   # exactly at it: flies on (strictly nearer holds)
+    (Action.MOVE_FORWARD, 2.5, 2.4, Action.MOVE_FORWARD),   # a non-default distance, target beyond it
+    (Action.MOVE_FORWARD, 2.3, 2.4, Action.HOVER),
+    (Action.TURN_LEFT, 1.0, 4.0, Action.TURN_LEFT),         # only MoveForward is ever changed
+    (Action.MOVE_UP, 1.0, 4.0, Action.MOVE_UP),
+    (Action.HOVER, 1.0, 4.0, Action.HOVER),
+    (Action.MOVE_FORWARD, 0.1, 0.0, Action.MOVE_FORWARD),   # 0: the rule is off
+    (Action.MOVE_FORWARD, None, 0.0, Action.MOVE_FORWARD),  # off: an env without distances is fine
+])
+def test_the_hold_rule_turns_only_a_near_move_forward_into_hover(label, distance, hold, expected):
+    assert hold_label(int(label), distance, hold) == int(expected)
+
+
+def test_the_hold_rule_needs_an_env_that_reports_distances_and_a_valid_distance(tmp_path, teacher):
+    with pytest.raises(ValueError, match="target_distance_m"):
+        hold_label(int(Action.MOVE_FORWARD), None, 4.0)
+    with pytest.raises(ValueError, match="hold_distance_m=-1.0"):
+        distill_config(["hold_distance_m=-1.0"])
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=f"hold_distance_m={bad}"):
+            DistillConfig(hold_distance_m=bad)
+    with pytest.raises(ValueError, match="toy task does not"):  # the toy task has no target distance
+        distill(_cfg(teacher, hold_distance_m=3.0), tmp_path / "toy", progress=False)
+
+
+class _ForwardTeacher:
+    """A teacher that always says MoveForward (so every Hover label is the hold rule's)."""
+
+    channels_last = False
+
+    def actions(self, frames, boxes):
+        return np.full(len(frames), int(Action.MOVE_FORWARD), dtype=np.int64)
+
+
+class _Distances(gym.Wrapper):
+    """Records the target distance the env reports with each observation (reset and step)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.seen: list[float] = []
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        self.seen.append(info["target_distance_m"])
+        return obs, info
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if not (term or trunc):
+            self.seen.append(info["target_distance_m"])
+        return obs, r, term, trunc, info
+
+
+def test_collected_labels_in_the_tracking_env_hold_exactly_where_the_target_is_near():
+    """Round 0 (the teacher flies) in the real tracking env: a state is labelled Hover exactly when the distance
+    the env reported with it is under 6 m, MoveForward otherwise; both occur (the UAV closes in, holds, the target
+    pulls away), and the round's ``held`` counts the changed labels."""
+    env = _Distances(make_env("uav", {"n_obstacles": 4, "max_steps": 40, "success_steps": 40}, "depth"))
+    spec = FrameSpec()
+    cfg = DistillConfig(episodes_per_round=2, hold_distance_m=6.0)
+    try:
+        arrays, stats = _collect(cfg, 0, {None: env}, spec, _ForwardTeacher(), QNetwork(spec, NetworkConfig(), 8),
+                                 None)
+    finally:
+        env.close()
+    seen = np.array(env.seen)
+    assert len(seen) == len(arrays["labels"])
+    expected = np.where(seen < 6.0, int(Action.HOVER), int(Action.MOVE_FORWARD))
+    np.testing.assert_array_equal(arrays["labels"], expected)
+    assert 0 < stats["held"] < len(seen) and stats["held"] == int((seen < 6.0).sum())
 
 
 def test_a_killed_run_resumes_after_its_last_round_to_the_same_weights(tmp_path, teacher):
