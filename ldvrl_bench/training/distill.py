@@ -33,9 +33,9 @@ for the ensemble's vote score.
 Outputs in the run folder: ``model.pt`` (a plain single-network DQN model file: the teacher's run, env and frame
 configs, one network, ``derived_from`` naming the teacher and its sha256), ``rounds.jsonl`` (per round: states,
 the student's agreement with the labels on the states it flew, its rollouts' success, the labels the hold rule
-changed, the training loss and wall time), ``distill.json`` (the config), and ``data/round-K.npz`` + ``checkpoints/round-K.pt``: a killed run
-resumes after its last finished round, exactly (each round's env seeds and sampling come from
-``(seed, round)``).
+changed, the training loss and wall time), ``distill.json`` (the config), and ``data/round-K.npz`` +
+``checkpoints/round-K.pt``: a killed run resumes after its last finished round, exactly (each round's env seeds
+and sampling come from ``(seed, round)``).
 """
 
 from __future__ import annotations
