@@ -105,8 +105,8 @@ def test_detect_runs_from_outside_the_checkout_and_generates_into_the_cache(inst
 
 def test_the_shipped_study_specs_are_installed_and_listed_from_outside_the_checkout(installed):
     out = _run([str(installed["bin"] / "ldvrl-bench"), "study", "list"], installed["outside"], _env(installed)).stdout
-    assert [line.split(":")[0] for line in out.strip().splitlines()] == ["dqn-vs-ddpg", "input-encoder", "lightweight",
-                                                                       "table2"]
+    assert [line.split(":")[0] for line in out.strip().splitlines()] == ["dqn-vs-ddpg", "input-encoder",
+                                                                       "lightweight-hold", "lightweight", "table2"]
 
 
 def test_evaluate_runs_the_shipped_model_from_outside_the_checkout(installed):

@@ -13,6 +13,8 @@ from ldvrl_runtime.frames import FRAME_HEIGHT, FRAME_WIDTH
 #: The baselines :func:`make_policy` builds.
 BASELINES = ("random", "servo")
 
+__all__ = ["BASELINES", "RandomPolicy", "ServoGains", "ServoPolicy", "make_policy", "obstacle_ahead"]
+
 
 class RandomPolicy:
     """Uniformly random actions from a seeded generator.
@@ -108,23 +110,28 @@ class ServoPolicy:
         return int(Action.HOVER)
 
     def _obstacle_ahead(self, depth: np.ndarray, box: np.ndarray | None) -> bool:
-        """Whether a valid depth reading other than the target's is nearer than ``obstacle_depth_m``.
+        return obstacle_ahead(depth, box, self.gains.obstacle_depth_m)
 
-        The window is the central half of the rows and third of the columns of the newest frame, less the
-        target's box (one pixel wider each side). A pixel reading 0 m (or NaN / inf) is no reading: stereo
-        depth cameras stream 0 for "no disparity" (ROS REP 118), as the suite's ``stereo-depth`` condition
-        does, and any user of one masks it before thresholding. With perfect depth (the renderer's nearest
-        reading is its near plane, above 0) this changes nothing.
-        """
-        h, w = depth.shape
-        win = depth[h // 4: 3 * h // 4, w // 3: 2 * w // 3].copy()
-        if box is not None:  # the target itself is not an obstacle to climb over
-            y0 = h // 4
-            x0 = w // 3
-            x1, y1, x2, y2 = (int(v) for v in box)
-            win[max(0, y1 - y0 - 1): max(0, y2 - y0 + 1), max(0, x1 - x0 - 1): max(0, x2 - x0 + 1)] = np.inf
-        valid = np.isfinite(win) & (win > 0.0)
-        return bool(np.any(win[valid] < self.gains.obstacle_depth_m))
+
+def obstacle_ahead(depth: np.ndarray, box: np.ndarray | None, threshold_m: float) -> bool:
+    """THE servo's obstacle test: whether a valid depth reading other than the target's is nearer than
+    ``threshold_m`` in the central window of one depth frame (H, W, metres).
+
+    The window is the central half of the rows and third of the columns, less the target's ``box`` (pixel x1, y1,
+    x2, y2; one pixel wider each side; None: no box). A pixel reading 0 m (or NaN / inf) is no reading: stereo
+    depth cameras stream 0 for "no disparity" (ROS REP 118), as the suite's ``stereo-depth`` condition does, and
+    any user of one masks it before thresholding. With perfect depth (the renderer's nearest reading is its near
+    plane, above 0) this changes nothing.
+    """
+    h, w = depth.shape
+    win = depth[h // 4: 3 * h // 4, w // 3: 2 * w // 3].copy()
+    if box is not None:  # the target itself is not an obstacle to climb over
+        y0 = h // 4
+        x0 = w // 3
+        x1, y1, x2, y2 = (int(v) for v in box)
+        win[max(0, y1 - y0 - 1): max(0, y2 - y0 + 1), max(0, x1 - x0 - 1): max(0, x2 - x0 + 1)] = np.inf
+    valid = np.isfinite(win) & (win > 0.0)
+    return bool(np.any(win[valid] < threshold_m))
 
 
 def make_policy(name: str, seed: int | None = 0, env: Any = None) -> RandomPolicy | ServoPolicy:

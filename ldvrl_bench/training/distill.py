@@ -14,7 +14,8 @@ The recipe, read top to bottom in :func:`distill`:
    recorded env config and sensor wrappers: new worlds, both paths, jittered speeds, stereo-depth noise, box
    noise, dropped frames), plus ``extra_conditions`` (suite conditions whose changes are applied on top, for
    a share ``extra_fraction`` of the episodes). Every state is kept with the teacher's action, corrected by the
-   hold rule when ``hold_distance_m`` is set (:func:`hold_label`: no MoveForward into a near target).
+   hold rule when ``hold_distance_m`` is set (:func:`hold_label`: no MoveForward into a near target) and the
+   climb rule when ``climb_depth_m`` is set (:func:`climb_label`: MoveUp when something is near ahead).
 2. **Round k >= 1** (DAgger, Ross et al. 2011): each step the teacher acts with probability
    ``teacher_mix ** k``, else the student; the teacher labels every state either way. So the data comes to
    cover the states the *student's* mistakes lead to, which behaviour cloning alone never sees.
@@ -32,8 +33,8 @@ for the ensemble's vote score.
 
 Outputs in the run folder: ``model.pt`` (a plain single-network DQN model file: the teacher's run, env and frame
 configs, one network, ``derived_from`` naming the teacher and its sha256), ``rounds.jsonl`` (per round: states,
-the student's agreement with the labels on the states it flew, its rollouts' success, the labels the hold rule
-changed, the training loss and wall time), ``distill.json`` (the config), and ``data/round-K.npz`` +
+the student's agreement with the labels on the states it flew, its rollouts' success, the labels the hold and
+climb rules changed, the training loss and wall time), ``distill.json`` (the config), and ``data/round-K.npz`` +
 ``checkpoints/round-K.pt``: a killed run resumes after its last finished round, exactly (each round's env seeds
 and sampling come from ``(seed, round)``).
 """
@@ -51,6 +52,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ldvrl_bench.agents.baselines import obstacle_ahead
 from ldvrl_bench.agents.common import seed_everything, set_torch_threads, to_tensor_frames
 from ldvrl_bench.agents.networks import QEnsemble, QNetwork, mirror_boxes
 from ldvrl_bench.evaluation.suite import CONDITIONS
@@ -112,6 +114,13 @@ class DistillConfig:
     camera and is lost; the servo, which holds once the box is tall, never loses it
     (docs/experiments/lightweight.md). The labels use the simulator's distance; the student sees only the frames
     and the box, whose depth shows how near the target is"""
+    climb_depth_m: float = 0.0
+    """the climb rule: any label becomes MoveUp while something other than the target is nearer than this in the
+    central window of the newest depth frame (:func:`ldvrl_bench.agents.baselines.obstacle_ahead`, the servo's
+    obstacle test, which the servo runs at 2.5 m; 0: off). The teacher never trained with beams across the path,
+    so its labels there are no guide; the servo, which climbs, scores as the teacher does on beams and obstacles
+    near the path. The rule reads only the observation, so the student can learn it exactly (the window is one
+    column off the frame's centre, so a mirrored sample's label can differ at that column)"""
     extra_conditions: tuple[str, ...] = ()
     """suite conditions (``ldvrl_bench.evaluation.suite.CONDITIONS``) whose env changes and wrappers are put on
     top of the teacher's training world for ``extra_fraction`` of the episodes, each condition equally often
@@ -141,6 +150,8 @@ class DistillConfig:
             raise bad("hover_weight", "must be > 0")
         if not 0.0 <= self.hold_distance_m < float("inf"):
             raise bad("hold_distance_m", "must be a distance in metres >= 0 (0: no hold rule)")
+        if not 0.0 <= self.climb_depth_m < float("inf"):
+            raise bad("climb_depth_m", "must be a distance in metres >= 0 (0: no climb rule)")
         unknown = [c for c in self.extra_conditions if c not in CONDITIONS]
         if unknown:
             raise bad("extra_conditions", f"{unknown} are not suite conditions: choose from {list(CONDITIONS)}")
@@ -226,6 +237,17 @@ def hold_label(label: int, distance_m: float | None, hold_distance_m: float) -> 
     return int(Action.HOVER) if distance_m < hold_distance_m else label
 
 
+def climb_label(label: int, depth_m: np.ndarray, box: np.ndarray, climb_depth_m: float) -> int:
+    """THE climb rule: MoveUp instead of ``label`` while something other than the target (pixel ``box``; a box
+    with x2 <= x1 is none) is nearer than ``climb_depth_m`` in the central window of the depth frame ``depth_m``
+    (H, W, metres: :func:`ldvrl_bench.agents.baselines.obstacle_ahead`); ``label`` otherwise, or with the rule off
+    (0)."""
+    if climb_depth_m <= 0:
+        return label
+    visible = box if float(box[2]) > float(box[0]) else None
+    return int(Action.MOVE_UP) if obstacle_ahead(depth_m, visible, climb_depth_m) else label
+
+
 def _round_path(out: Path, kind: str, k: int) -> Path:
     return out / ("data" if kind == "data" else "checkpoints") / f"round-{k:03d}.{'npz' if kind == 'data' else 'pt'}"
 
@@ -236,7 +258,7 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
     rng = np.random.default_rng([cfg.seed, k, 0])
     beta = cfg.teacher_mix ** k
     codes, boxes, labels, student_acts, flown_by_student = [], [], [], [], []
-    successes, held = [], 0
+    successes, held, climbs = [], 0, 0
     student.eval()
     for i, setting in enumerate(_episode_settings(cfg, k)):
         env = envs[setting]
@@ -248,8 +270,11 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
             frames = codes_to_input(c, spec)[None]
             nbox = normalize_bbox(box, spec.width, spec.height)[None].astype(np.float32)
             teacher_label = int(teacher.actions(frames, nbox)[0])
-            label = hold_label(teacher_label, info.get("target_distance_m"), cfg.hold_distance_m)
-            held += label != teacher_label
+            climbed = climb_label(teacher_label, np.asarray(obs["depth_frames"])[-1], box, cfg.climb_depth_m) \
+                if spec.input_kind == "depth" else teacher_label
+            label = hold_label(climbed, info.get("target_distance_m"), cfg.hold_distance_m)
+            held += label != climbed
+            climbs += climbed != teacher_label
             with torch.no_grad():
                 mine = int(student(to_tensor_frames(frames, teacher.channels_last), torch.from_numpy(nbox))
                            .argmax(dim=1)[0])
@@ -270,7 +295,7 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
              "success_rate": float(np.mean(successes)),
              "agreement": float(np.mean(labels_a == mine_a)),
              "agreement_on_student_steps": float(np.mean(labels_a[flown] == mine_a[flown])) if flown.any() else None,
-             "student_steps": int(flown.sum()), "held": held}
+             "student_steps": int(flown.sum()), "held": held, "climbs": climbs}
     return {"codes": np.stack(codes), "boxes": np.stack(boxes), "labels": labels_a.astype(np.int64)}, stats
 
 
@@ -359,6 +384,10 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
         if not resume:
             raise ValueError(f"--out {out} already holds a distillation: resume it, or name a new folder")
         saved = json.loads(cfg_file.read_text(encoding="utf-8"))
+        # a setting added since the folder was started, at its default, changes nothing that run did
+        defaults = json.loads(json.dumps(DistillConfig().to_dict()))
+        saved["distill"] = {**{k: v for k, v in defaults.items() if k not in saved.get("distill", {})},
+                            **saved.get("distill", {})}
         if saved != json.loads(json.dumps(record)):
             raise ValueError(f"--out {out} holds a distillation of another config or teacher: name a new folder")
     elif out.exists() and any(out.iterdir()):
@@ -435,5 +464,5 @@ def distill(cfg: DistillConfig, out_dir: str | os.PathLike[str], *, resume: bool
             "time_s": {"collect_s": collect_s, "train_s": train_s, "wall_s": collect_s + train_s}}
 
 
-__all__ = ["DistillConfig", "distill", "distill_config", "hold_label", "label_loss", "mirror_batch",
+__all__ = ["DistillConfig", "climb_label", "distill", "distill_config", "hold_label", "label_loss", "mirror_batch",
            "resolve_teacher"]

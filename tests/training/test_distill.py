@@ -22,6 +22,7 @@ from ldvrl_bench.training.distill import (
     DistillConfig,
     _collect,
     _episode_settings,
+    climb_label,
     distill,
     distill_config,
     hold_label,
@@ -146,6 +147,33 @@ def test_the_hold_rule_needs_an_env_that_reports_distances_and_a_valid_distance(
         distill(_cfg(teacher, hold_distance_m=3.0), tmp_path / "toy", progress=False)
 
 
+def _far_frame() -> np.ndarray:
+    return np.full((72, 128), 20.0, dtype=np.float32)  # every pixel 20 m away
+
+
+NO_BOX = np.zeros(4, dtype=np.float32)
+
+
+@pytest.mark.parametrize(("depth_at", "reading", "box", "climb", "expected"), [
+    ((36, 64), 2.0, NO_BOX, 2.5, Action.MOVE_UP),           # 2 m ahead in the window's middle: climb
+    ((36, 64), 2.5, NO_BOX, 2.5, Action.TURN_LEFT),         # exactly at the threshold: not nearer, kept
+    ((36, 64), 2.9, NO_BOX, 3.0, Action.MOVE_UP),           # a non-default threshold
+    ((18, 42), 1.0, NO_BOX, 2.5, Action.MOVE_UP),           # the window's first row and column
+    ((17, 42), 1.0, NO_BOX, 2.5, Action.TURN_LEFT),         # one row above the window: not ahead
+    ((36, 85), 1.0, NO_BOX, 2.5, Action.TURN_LEFT),         # one column past it
+    ((36, 64), 0.0, NO_BOX, 2.5, Action.TURN_LEFT),         # 0 m: a stereo hole, no reading
+    ((36, 64), 1.0, np.array([60, 30, 70, 40], np.float32), 2.5, Action.TURN_LEFT),  # the target itself
+    ((36, 64), 1.0, NO_BOX, 0.0, Action.TURN_LEFT),         # 0: the rule is off
+])
+def test_the_climb_rule_turns_any_label_into_move_up_only_for_a_near_reading_ahead(depth_at, reading, box, climb,
+                                                                                    expected):
+    depth = _far_frame()
+    depth[depth_at] = reading
+    assert climb_label(int(Action.TURN_LEFT), depth, box, climb) == int(expected)
+    with pytest.raises(ValueError, match="climb_depth_m=-0.5"):
+        distill_config(["climb_depth_m=-0.5"])
+
+
 class _ForwardTeacher:
     """A teacher that always says MoveForward (so every Hover label is the hold rule's)."""
 
@@ -191,6 +219,22 @@ def test_collected_labels_in_the_tracking_env_hold_exactly_where_the_target_is_n
     expected = np.where(seen < 6.0, int(Action.HOVER), int(Action.MOVE_FORWARD))
     np.testing.assert_array_equal(arrays["labels"], expected)
     assert 0 < stats["held"] < len(seen) and stats["held"] == int((seen < 6.0).sum())
+    assert stats["climbs"] == 0  # the climb rule is off
+
+
+def test_in_the_tracking_env_every_move_up_label_is_the_climb_rules():
+    """A teacher that only flies forward, and a climb threshold (7.5 m) past the ground's nearest reading in the
+    window at the start altitude (about 7 m): the rule fires, and every MoveUp label is one it made (the teacher
+    never says MoveUp)."""
+    env = make_env("uav", {"n_obstacles": 4, "max_steps": 40, "success_steps": 40}, "depth")
+    spec = FrameSpec()
+    try:
+        arrays, stats = _collect(DistillConfig(episodes_per_round=2, climb_depth_m=7.5), 0, {None: env}, spec,
+                                 _ForwardTeacher(), QNetwork(spec, NetworkConfig(), 8), None)
+    finally:
+        env.close()
+    move_up = int((arrays["labels"] == int(Action.MOVE_UP)).sum())
+    assert stats["climbs"] > 0 and move_up == stats["climbs"] and stats["held"] == 0
 
 
 def test_a_killed_run_resumes_after_its_last_round_to_the_same_weights(tmp_path, teacher):
@@ -212,6 +256,20 @@ def test_a_killed_run_resumes_after_its_last_round_to_the_same_weights(tmp_path,
         assert torch.equal(t, u), name
     with pytest.raises(ValueError, match="another config"):
         distill(_cfg(teacher, seed=3), killed, resume=True, progress=False)
+
+
+def test_a_folder_started_before_a_setting_existed_resumes_when_that_setting_is_at_its_default(tmp_path, teacher):
+    """A run folder whose distill.json predates a setting (here climb_depth_m and hold_distance_m) is the same
+    config as today's with those at their defaults, so it resumes; set to anything else, it is another config."""
+    cfg = _cfg(teacher, seed=4)
+    distill(cfg, tmp_path / "old", progress=False)
+    record = json.loads((tmp_path / "old" / "distill.json").read_text())
+    for name in ("climb_depth_m", "hold_distance_m"):
+        del record["distill"][name]
+    (tmp_path / "old" / "distill.json").write_text(json.dumps(record))
+    distill(cfg, tmp_path / "old", resume=True, progress=False)  # accepted: nothing to redo
+    with pytest.raises(ValueError, match="another config"):
+        distill(_cfg(teacher, seed=4, climb_depth_m=2.5), tmp_path / "old", resume=True, progress=False)
 
 
 def test_extra_conditions_fly_their_share_of_each_round_in_a_seeded_order():
