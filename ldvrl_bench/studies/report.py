@@ -13,6 +13,7 @@ import base64
 import csv
 import html
 import io
+import json
 import re
 import shlex
 from pathlib import Path
@@ -32,6 +33,18 @@ from ldvrl_runtime.paths import CACHE_VARIABLE, checkout_root, portable_path  # 
 from ldvrl_runtime.provenance import read_json_key  # noqa: E402
 
 METRIC_LABELS = {"success_rate": "success", "mean_length": "mean length (steps)", "mean_return": "mean return"}
+
+
+def _rule_changes(record: dict[str, Any]) -> str:
+    """"held / climbed" summed over a distillation trial's rounds (its run's ``rounds.jsonl``, beside its model);
+    "-" where the run predates the rules or its folder is gone."""
+    rounds_file = Path(record.get("model") or "").parent / "rounds.jsonl"
+    if not record.get("model") or not rounds_file.is_file():
+        return "-"
+    rows = [json.loads(line) for line in rounds_file.read_text(encoding="utf-8").splitlines() if line.strip()]
+    if not rows or "held" not in rows[0]:
+        return "-"
+    return f"{sum(r['held'] for r in rows):,} / {sum(r.get('climbs', 0) for r in rows):,}"
 
 
 def _fmt(v: Any, digits: int = 2) -> str:
@@ -100,12 +113,14 @@ def build(spec: StudySpec, store: Store, spec_path: str) -> dict[str, Any]:
                  and "rounds" in (s["record"].get("training") or {})]
     if distilled:  # a distillation trial's training summary is its rounds, not RL episodes
         lines += ["", "Distillation trials (`ldvrl-bench agent distill`): rounds, the teacher-labelled states, the "
-                  "student's agreement with the teacher on the last round's states, wall time.", "",
-                  "| trial | rounds | labelled states | agreement (last round) | wall s |", "|---" * 5 + "|"]
+                  "labels the hold and climb rules changed (- : a run from before the rules), the student's agreement "
+                  "with the labels on the last round's states, wall time.", "",
+                  "| trial | rounds | labelled states | labels held / climbed | agreement (last round) | wall s |",
+                  "|---" * 6 + "|"]
         for s in distilled:
             t = s["record"]["training"]
-            lines.append(f"| {s['name']} | {t['rounds']} | {t['states']:,} | {_fmt(t.get('agreement_last_round'), 3)} "
-                         f"| {_fmt(t.get('wall_s'), 0)} |")
+            lines.append(f"| {s['name']} | {t['rounds']} | {t['states']:,} | {_rule_changes(s['record'])} "
+                         f"| {_fmt(t.get('agreement_last_round'), 3)} | {_fmt(t.get('wall_s'), 0)} |")
     cands = candidates(spec, store)
     rows = []
     for c in cands:

@@ -99,5 +99,18 @@ def test_a_distill_study_chooses_among_students_and_flies_the_reference_beside_o
     write_report(spec, store, str(tmp_path / "s" / "spec.toml"))
     report = (tmp_path / "s" / "report.md").read_text()
     plain = store.record("plain-s0")["training"]
-    assert f"| plain-s0 | 2 | {plain['states']:,} | {plain['agreement_last_round']:.3f} |" in report
+    # the rules are off in this spec: no label held or climbed, summed from the run's own rounds
+    assert f"| plain-s0 | 2 | {plain['states']:,} | 0 / 0 | {plain['agreement_last_round']:.3f} |" in report
     assert "| slow-s1 | 1 |" in report  # rounds=0: round 0 alone
+
+
+def test_the_report_sums_the_rules_changes_over_rounds_and_marks_runs_from_before_the_rules(tmp_path):
+    from ldvrl_bench.studies.report import _rule_changes
+
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "rounds.jsonl").write_text('{"held": 155, "climbs": 2}\n{"held": 1061, "climbs": 0}\n')
+    assert _rule_changes({"model": str(tmp_path / "new" / "model.pt")}) == "1,216 / 2"
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "rounds.jsonl").write_text('{"states": 10}\n')
+    assert _rule_changes({"model": str(tmp_path / "old" / "model.pt")}) == "-"
+    assert _rule_changes({"model": str(tmp_path / "gone" / "model.pt")}) == "-" and _rule_changes({}) == "-"
