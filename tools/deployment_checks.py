@@ -149,13 +149,10 @@ def cost(single: Path, ensemble: Path, out: Path, rounds: int, episodes: int) ->
         return statistics.median(r[key] for r in rows if r["model"] == model)
 
     p50 = {m: [r["infer_p50_ms"] for r in rows if r["model"] == m] for m in ("single", "ensemble")}
-    results = {"rows": rows,
-               "single_infer_p50_ms": statistics.median(p50["single"]),
-               "ensemble_infer_p50_ms": statistics.median(p50["ensemble"]),
-               "infer_p50_ratio": ratio_of_medians(p50["single"], p50["ensemble"]),
-               # a decision's whole time in ldvrl-run (box, preprocessing, inference), median over the rounds
+    results = {"rows": rows, "infer_p50_ratio": ratio_of_medians(p50["single"], p50["ensemble"]),
+               # total: a decision's whole time in ldvrl-run (box, preprocessing, inference); medians over the rounds
                **{f"{m}_{k}_ms": median(m, f"{k}_ms") for m in ("single", "ensemble")
-                  for k in ("infer_p99", "total_p50", "total_p99")}}
+                  for k in ("infer_p50", "infer_p99", "total_p50", "total_p99")}}
     write_json_atomic(out, result_record("ensemble-cost", results, config={
         "single": portable_path(single), "single_sha256": sha256_file(single), "ensemble": portable_path(ensemble),
         "ensemble_sha256": sha256_file(ensemble), "rounds": rounds, "episodes": episodes}))

@@ -222,6 +222,10 @@ def _episode_settings(cfg: DistillConfig, round_k: int) -> list[str | None]:
     return [order[i] for i in rng.permutation(len(order))]
 
 
+_NO_DISTANCE = ("distill hold_distance_m needs an env that reports target_distance_m (the tracking env does; the toy "
+                "task does not): set hold_distance_m=0")
+
+
 def hold_label(label: int, distance_m: float | None, hold_distance_m: float) -> int:
     """THE hold rule: Hover instead of a MoveForward ``label`` while the target is nearer than ``hold_distance_m``
     (strictly); any other label, a farther target, or the rule off (0) keep ``label``.
@@ -232,8 +236,7 @@ def hold_label(label: int, distance_m: float | None, hold_distance_m: float) -> 
     if hold_distance_m <= 0 or label != int(Action.MOVE_FORWARD):
         return label
     if distance_m is None:
-        raise ValueError("distill hold_distance_m needs an env that reports target_distance_m (the tracking env "
-                         "does; the toy task does not): set hold_distance_m=0")
+        raise ValueError(_NO_DISTANCE)
     return int(Action.HOVER) if distance_m < hold_distance_m else label
 
 
@@ -263,8 +266,8 @@ def _collect(cfg: DistillConfig, k: int, envs: dict[str | None, Any], spec: Fram
     for i, setting in enumerate(_episode_settings(cfg, k)):
         env = envs[setting]
         obs, info = env.reset(seed=train_env_seed(cfg.seed, EPISODE_OFFSET + k * cfg.episodes_per_round + i))
-        if cfg.hold_distance_m > 0 and "target_distance_m" not in info:
-            hold_label(int(Action.MOVE_FORWARD), None, cfg.hold_distance_m)  # raises: the rule cannot be applied
+        if cfg.hold_distance_m > 0 and "target_distance_m" not in info:  # refused even if no MoveForward comes
+            raise ValueError(_NO_DISTANCE)
         while True:
             c, box = obs_to_codes(obs, spec)
             frames = codes_to_input(c, spec)[None]
